@@ -1,0 +1,119 @@
+"""``lxl-data``: generate the synthetic dataset, check a dataset, compute feature statistics.
+
+    lxl-data synth --out DIR [--frames N] [--seed S] [--format vod|tj4d] [--image-size WxH]
+    lxl-data check --root DIR --dataset vod|tj4d [--split S] [--radar VARIANT] [--no-images]
+    lxl-data stats --root DIR --dataset vod|tj4d [--split train] [--radar VARIANT] [--cache-dir DIR]
+
+Malformed input exits with status 2 and one line naming the file (and line) and what was expected.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from lxl.data.readers import SPECS, open_dataset
+from lxl.data.stats import load_or_compute_stats
+from lxl.data.synthetic import SynthConfig, generate_dataset
+from lxl.errors import DataFormatError
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WxH (e.g. 484x304), got {text!r}") from None
+    if w < 32 or h < 32:
+        raise argparse.ArgumentTypeError(f"image size must be at least 32x32, got {text!r}")
+    return w, h
+
+
+def summarise(ds, progress: bool = True) -> dict:
+    """Load every frame of ``ds`` (raising on the first malformed input) and summarise it."""
+    n_points, classes, sizes, tags = [], Counter(), Counter(), Counter()
+    for i in tqdm(range(len(ds)), desc=f"check {ds.spec.name}/{ds.split}", unit="frame", disable=not progress):
+        s = ds[i]
+        n_points.append(len(s.points))
+        classes.update(s.names)
+        sizes[s.image_size] += 1
+        tags.update(f"{k}={v}" for k, v in s.tags.items() if k == "lighting")
+    pts = np.asarray(n_points) if n_points else np.zeros(1)
+    return {
+        "frames": len(ds),
+        "points_per_frame": {"min": int(pts.min()), "mean": float(pts.mean()), "max": int(pts.max())},
+        "boxes_per_class": dict(sorted(classes.items())),
+        "image_sizes": {f"{w}x{h}": n for (w, h), n in sizes.items()},
+        "tags": dict(sorted(tags.items())),
+    }
+
+
+def _print_summary(ds, summary: dict) -> None:
+    print(f"dataset   {ds.spec.name} at {ds.root} (split {ds.split}, radar {ds.radar}, "
+          f"images {'yes' if ds.images else 'no (radar-only)'})")
+    print(f"frames    {summary['frames']}")
+    p = summary["points_per_frame"]
+    print(f"points    per frame min {p['min']}  mean {p['mean']:.1f}  max {p['max']}")
+    print("boxes     " + (", ".join(f"{k} {v}" for k, v in summary["boxes_per_class"].items()) or "none"))
+    print("images    " + ", ".join(f"{k} ({v} frames)" for k, v in summary["image_sizes"].items()))
+    if summary["tags"]:
+        print("tags      " + ", ".join(f"{k} ({v})" for k, v in summary["tags"].items()))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="lxl-data", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sp = sub.add_parser("synth", help="write a synthetic dataset in the real VoD / TJ4DRadSet layout")
+    sp.add_argument("--out", required=True, type=Path)
+    sp.add_argument("--frames", type=int, default=SynthConfig.frames)
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--format", choices=["vod", "tj4d"], default="vod")
+    sp.add_argument("--image-size", type=_size, default=SynthConfig.image_size, help="WxH (default 484x304)")
+    sp.add_argument("--val-fraction", type=float, default=SynthConfig.val_fraction)
+    for name in ("check", "stats"):
+        p = sub.add_parser(name, help="load every frame and summarise" if name == "check"
+                           else "train-split mean/std of the radar features (cached)")
+        p.add_argument("--root", required=True, type=Path)
+        p.add_argument("--dataset", choices=sorted(SPECS), default="vod")
+        p.add_argument("--split", default="train" if name == "stats" else "train")
+        p.add_argument("--radar", default=None, help="VoD: radar | radar_3frames | radar_5frames (default)")
+        if name == "check":
+            p.add_argument("--no-images", action="store_true", help="radar-only mode (no image files needed)")
+        else:
+            p.add_argument("--cache-dir", type=Path, default=None, help="default $LXL_CACHE_DIR or ~/.cache/lxl")
+            p.add_argument("--recompute", action="store_true")
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    try:
+        if args.cmd == "synth":
+            cfg = SynthConfig(frames=args.frames, seed=args.seed, format=args.format, image_size=args.image_size,
+                              val_fraction=args.val_fraction)
+            root = generate_dataset(args.out, cfg)
+            ds = open_dataset(root, dataset=args.format, split="train")
+            print(f"wrote {cfg.frames} {cfg.format} frames ({len(ds)} train) at {root}, "
+                  f"{cfg.image_size[0]}x{cfg.image_size[1]} images, seed {cfg.seed}")
+        elif args.cmd == "check":
+            ds = open_dataset(args.root, dataset=args.dataset, split=args.split, radar=args.radar,
+                              images=not args.no_images)
+            _print_summary(ds, summarise(ds, progress=not args.quiet))
+            print("ok")
+        else:
+            ds = open_dataset(args.root, dataset=args.dataset, split=args.split, radar=args.radar, images=False)
+            stats, path = load_or_compute_stats(ds, args.cache_dir, recompute=args.recompute,
+                                                progress=not args.quiet)
+            print(f"{'feature':<10} {'mean':>12} {'std':>12}   ({stats['points']} points, {stats['frames']} frames)")
+            for k in stats["mean"]:
+                print(f"{k:<10} {stats['mean'][k]:>12.4f} {stats['std'][k]:>12.4f}")
+            print(f"cached at {path}")
+    except (DataFormatError, FileExistsError, ValueError) as e:
+        print(f"lxl-data {args.cmd}: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,114 @@
+"""``torch.utils.data`` glue: a map-style dataset over a reader + transforms, and the collate into a Batch.
+
+Randomness is drawn from ``numpy.random.default_rng([seed, epoch, index])``, so the augmentation of a frame
+depends only on (seed, epoch, index): identical across worker counts and across a resumed run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from lxl.types import Batch, Sample
+
+# VoD-train image statistics used by LXL (BGR order, 0-255), see ../shared/notes/MODEL.md section 1.1.
+VOD_IMAGE_MEAN = (147.666, 135.721, 106.998)
+VOD_IMAGE_STD = (71.947, 71.020, 66.431)
+
+
+class FrameDataset(Dataset):
+    """Samples of a reader passed through ``transform(sample, rng)``."""
+
+    def __init__(self, reader: Sequence[Sample], transform: Callable | None = None, seed: int = 0) -> None:
+        self.reader = reader
+        self.transform = transform
+        self.seed = int(seed)
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Change the augmentation stream (call before creating the epoch's DataLoader iterator)."""
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self.reader)
+
+    def __getitem__(self, index: int) -> Sample:
+        sample = self.reader[index]
+        if self.transform is None:
+            return sample
+        rng = np.random.default_rng([self.seed, self.epoch, int(index)])
+        return self.transform(sample, rng)
+
+
+@dataclass(frozen=True)
+class Collate:
+    """Samples -> :class:`~lxl.types.Batch`.
+
+    Images are normalised per channel (``(img - mean) / std``, BGR as read) and zero-padded at the bottom and
+    right to a multiple of ``size_divisor`` (mmdet ``Normalize`` then ``Pad``). Boxes of names outside
+    ``class_names`` must have been filtered out before (``ClassFilter``); finding one is an error.
+    """
+
+    class_names: tuple[str, ...]
+    image_mean: tuple[float, float, float] = VOD_IMAGE_MEAN
+    image_std: tuple[float, float, float] = VOD_IMAGE_STD
+    size_divisor: int = 32
+    with_images: bool = True
+
+    def __call__(self, samples: Sequence[Sample]) -> Batch:
+        b = len(samples)
+        feats = samples[0].point_features
+        p_max = max(1, max(len(s.points) for s in samples))
+        points = torch.zeros(b, p_max, len(feats))
+        points_mask = torch.zeros(b, p_max, dtype=torch.bool)
+        k_max = max(1, max(len(s.boxes) for s in samples))
+        gt_boxes = torch.zeros(b, k_max, 7)
+        gt_labels = torch.full((b, k_max), -1, dtype=torch.long)
+        for i, s in enumerate(samples):
+            if s.point_features != feats:
+                raise ValueError(f"frame {s.frame_id}: point features {s.point_features} differ from {feats}")
+            points[i, : len(s.points)] = torch.from_numpy(np.ascontiguousarray(s.points, dtype=np.float32))
+            points_mask[i, : len(s.points)] = True
+            gt_boxes[i, : len(s.boxes)] = torch.from_numpy(s.boxes.astype(np.float32))
+            try:
+                gt_labels[i, : len(s.boxes)] = torch.tensor([self.class_names.index(n) for n in s.names],
+                                                            dtype=torch.long)
+            except ValueError:
+                raise ValueError(
+                    f"frame {s.frame_id}: box names {sorted(set(s.names))} include classes outside "
+                    f"{list(self.class_names)}; apply ClassFilter first"
+                ) from None
+        images = None
+        if self.with_images:
+            if any(s.image is None for s in samples):
+                missing = [s.frame_id for s in samples if s.image is None]
+                raise ValueError(f"frames {missing} have no image; use with_images=False for radar-only models")
+            h_max = max(s.image.shape[0] for s in samples)
+            w_max = max(s.image.shape[1] for s in samples)
+            d = self.size_divisor
+            h_pad, w_pad = -(-h_max // d) * d, -(-w_max // d) * d
+            images = torch.zeros(b, 1, 3, h_pad, w_pad)
+            mean = torch.tensor(self.image_mean).view(3, 1, 1)
+            std = torch.tensor(self.image_std).view(3, 1, 1)
+            for i, s in enumerate(samples):
+                img = torch.from_numpy(np.ascontiguousarray(s.image)).permute(2, 0, 1).float()  # (H,W,3)->(3,H,W)
+                images[i, 0, :, : img.shape[1], : img.shape[2]] = (img - mean) / std
+        return Batch(
+            frame_ids=tuple(s.frame_id for s in samples),
+            points=points,
+            points_mask=points_mask,
+            point_features=feats,
+            images=images,
+            image_sizes=torch.tensor([s.image_size for s in samples], dtype=torch.long),
+            cam_T_radar=torch.from_numpy(np.stack([s.cam_T_radar for s in samples])).float()[:, None],
+            img_T_cam=torch.from_numpy(np.stack([s.img_T_cam for s in samples])).float()[:, None],
+            gt_boxes=gt_boxes,
+            gt_labels=gt_labels,
+            gt_mask=gt_labels >= 0,
+            class_names=tuple(self.class_names),
+            tags=tuple(dict(s.tags) for s in samples),
+        )
