@@ -9,8 +9,8 @@ split-file order, returning raw (untransformed) samples. Every malformed input r
 from __future__ import annotations
 
 import json
-from abc import abstractmethod
 import struct
+from abc import abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path

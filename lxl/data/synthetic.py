@@ -83,7 +83,9 @@ class ClassModel:
 
 CLASSES: dict[str, ClassModel] = {
     "Car": ClassModel((4.25, 1.80, 1.55), (0.35, 0.10, 0.12), 0.55, (2.0, 12.0), 11.0, 13.0, (9.0, 5.0), 0.05, 0.42),
-    "Pedestrian": ClassModel((0.65, 0.60, 1.72), (0.12, 0.08, 0.10), 0.7, (0.5, 1.8), 3.0, 10.0, (-6.0, 4.0), 0.5, 0.30),
+    "Pedestrian": ClassModel(
+        (0.65, 0.60, 1.72), (0.12, 0.08, 0.10), 0.7, (0.5, 1.8), 3.0, 10.0, (-6.0, 4.0), 0.5, 0.30
+    ),
     "Cyclist": ClassModel((1.85, 0.70, 1.70), (0.15, 0.08, 0.10), 0.9, (2.0, 7.0), 5.0, 11.0, (-1.0, 4.0), 0.4, 0.28),
     "Truck": ClassModel((8.50, 2.45, 3.10), (1.40, 0.10, 0.35), 0.5, (2.0, 10.0), 18.0, 15.0, (15.0, 5.0), 0.05, 0.12),
 }
@@ -385,7 +387,8 @@ def _render(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> tuple[n
         if kind == "pole":
             x, y, r = v
             hgt = 6.0 if r < 0.2 else 3.0
-            cv.cuboid(np.array([x, y, gz + hgt / 2, 2 * r, 2 * r, hgt, 0.0]), (110, 110, 115) if r < 0.2 else (40, 60, 90))
+            trunk = (110, 110, 115) if r < 0.2 else (40, 60, 90)
+            cv.cuboid(np.array([x, y, gz + hgt / 2, 2 * r, 2 * r, hgt, 0.0]), trunk)
             if r >= 0.2:
                 cv.cuboid(np.array([x, y, gz + 4.2, 2.6, 2.6, 2.8, 0.3]), (40, 120, 50))
         else:
@@ -512,7 +515,8 @@ def _radar_scans(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> np
         # clutter: facades, poles and trees, random ground returns
         n_wall = int(rng.poisson(50 * density))
         side = rng.choice([-1.0, 1.0], n_wall)
-        wall = np.column_stack([rng.uniform(1, 90, n_wall), side * (scene.road_half + scene.walk + rng.normal(0, 0.15, n_wall)),
+        wall_y = side * (scene.road_half + scene.walk + rng.normal(0, 0.15, n_wall))
+        wall = np.column_stack([rng.uniform(1, 90, n_wall), wall_y,
                                 gz + rng.uniform(0, 6, n_wall)])
         poles = scene.poles
         n_pole = int(rng.poisson(4 * len(poles) * density)) if len(poles) else 0
@@ -524,7 +528,9 @@ def _radar_scans(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> np
         az = np.radians(rng.uniform(-60, 60, n_rand))
         rand = np.column_stack([r * np.cos(az), r * np.sin(az), gz + rng.uniform(-0.3, 3.5, n_rand)])
         clutter = _spherical_noise(np.concatenate([wall, pole_pts, rand]), rng)
-        c_rcs = np.concatenate([rng.normal(-10, 7, len(wall)), rng.normal(2, 5, len(pole_pts)), rng.normal(-16, 8, n_rand)])
+        c_rcs = np.concatenate(
+            [rng.normal(-10, 7, len(wall)), rng.normal(2, 5, len(pole_pts)), rng.normal(-16, 8, n_rand)]
+        )
         c_v = rng.normal(0, 0.06, len(clutter))
         allp = np.concatenate([p_obj, ghosts, clutter])
         v_comp_all = np.concatenate([v_comp, gv, c_v])
@@ -546,7 +552,8 @@ def _tj4d_points(p7: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """
     xyz = p7[:, :3].astype(np.float32)
     rng_ = np.linalg.norm(xyz.astype(np.float64), axis=1)
-    power = np.clip(12 + 0.45 * p7[:, 3] - 10 * np.log10(np.maximum(rng_, 1) / 10) + rng.normal(0, 1.5, len(p7)), 0.5, 30)
+    power = 12 + 0.45 * p7[:, 3] - 10 * np.log10(np.maximum(rng_, 1) / 10) + rng.normal(0, 1.5, len(p7))
+    power = np.clip(power, 0.5, 30)
     alpha = -np.degrees(np.arctan2(xyz[:, 1], xyz[:, 0]))
     beta = np.degrees(np.arcsin(np.clip(xyz[:, 2] / np.maximum(rng_, 1e-6), -1, 1)))
     return np.column_stack([xyz, p7[:, 4], rng_, power, alpha, beta]).astype(np.float32)

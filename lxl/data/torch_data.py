@@ -48,14 +48,12 @@ class FrameDataset(Dataset):
 class Collate:
     """Samples -> :class:`~lxl.types.Batch`.
 
-    Images are normalised per channel (``(img - mean) / std``, BGR as read) and zero-padded at the bottom and
-    right to a multiple of ``size_divisor`` (mmdet ``Normalize`` then ``Pad``). Boxes of names outside
+    Images stay uint8 (BGR as read) and are padded at the bottom and right to a multiple of ``size_divisor``;
+    :func:`normalize_images` turns them into the model input on the model's device. Boxes of names outside
     ``class_names`` must have been filtered out before (``ClassFilter``); finding one is an error.
     """
 
     class_names: tuple[str, ...]
-    image_mean: tuple[float, float, float] = VOD_IMAGE_MEAN
-    image_std: tuple[float, float, float] = VOD_IMAGE_STD
     size_divisor: int = 32
     with_images: bool = True
 
@@ -91,12 +89,11 @@ class Collate:
             w_max = max(s.image.shape[1] for s in samples)
             d = self.size_divisor
             h_pad, w_pad = -(-h_max // d) * d, -(-w_max // d) * d
-            images = torch.zeros(b, 1, 3, h_pad, w_pad)
-            mean = torch.tensor(self.image_mean).view(3, 1, 1)
-            std = torch.tensor(self.image_std).view(3, 1, 1)
+            # uint8 on the way (4x less to copy between processes); normalised on the model's device
+            images = torch.zeros(b, 1, 3, h_pad, w_pad, dtype=torch.uint8)
             for i, s in enumerate(samples):
-                img = torch.from_numpy(np.ascontiguousarray(s.image)).permute(2, 0, 1).float()  # (H,W,3)->(3,H,W)
-                images[i, 0, :, : img.shape[1], : img.shape[2]] = (img - mean) / std
+                img = torch.from_numpy(np.ascontiguousarray(s.image)).permute(2, 0, 1)  # (H,W,3)->(3,H,W)
+                images[i, 0, :, : img.shape[1], : img.shape[2]] = img
         return Batch(
             frame_ids=tuple(s.frame_id for s in samples),
             points=points,
@@ -112,3 +109,28 @@ class Collate:
             class_names=tuple(self.class_names),
             tags=tuple(dict(s.tags) for s in samples),
         )
+
+
+def normalize_images(
+    images: torch.Tensor,
+    image_sizes: torch.Tensor,
+    mean: tuple[float, float, float] = VOD_IMAGE_MEAN,
+    std: tuple[float, float, float] = VOD_IMAGE_STD,
+) -> torch.Tensor:
+    """uint8 padded images -> float model input, as mmdet's ``Normalize`` then ``Pad`` (pad value 0).
+
+    Args:
+        images: (B, N, 3, H, W) uint8, valid pixels in the top-left ``image_sizes`` corner.
+        image_sizes: (B, 2) ``(W, H)`` of each frame's image.
+    Returns:
+        (B, N, 3, H, W) float32 ``(img - mean) / std`` inside each image and 0 in the padding.
+    """
+    m = torch.tensor(mean, device=images.device).view(1, 1, 3, 1, 1)
+    s = torch.tensor(std, device=images.device).view(1, 1, 3, 1, 1)
+    x = (images.float() - m) / s
+    h, w = images.shape[-2:]
+    ys = torch.arange(h, device=images.device).view(1, h, 1)
+    xs = torch.arange(w, device=images.device).view(1, 1, w)
+    sizes = image_sizes.to(images.device)
+    valid = (xs < sizes[:, 0].view(-1, 1, 1)) & (ys < sizes[:, 1].view(-1, 1, 1))  # (B, H, W)
+    return x * valid[:, None, None]
