@@ -118,3 +118,27 @@ class Batch:
         """GT of frame ``i``: boxes (K_i, 7), labels (K_i,)."""
         m = self.gt_mask[i]
         return self.gt_boxes[i][m], self.gt_labels[i][m]
+
+
+@dataclass
+class Detections:
+    """Detections of one frame, radar frame.
+
+    Attributes:
+        boxes: (N, 7) ``(x, y, z_centre, l, w, h, yaw)``.
+        scores: (N,) in [0, 1].
+        labels: (N,) int64 indices into ``class_names``.
+        class_names: the detector's classes.
+    """
+
+    boxes: torch.Tensor
+    scores: torch.Tensor
+    labels: torch.Tensor
+    class_names: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return int(self.boxes.shape[0])
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.class_names[i] for i in self.labels.tolist())
