@@ -1,0 +1,63 @@
+"""Shared inputs for the radar-branch tests: grids and random padded radar batches."""
+
+import pytest
+import torch
+
+from lxl.geometry.grid import Grid
+
+#: The LXL / VoD grid: 320 x 320 pillars of 0.16 m, BEV 160 x 160.
+VOD = Grid(pcr=(0.0, -25.6, -3.0, 51.2, 25.6, 2.0))
+#: A small grid for fast tests: 20 x 20 pillars over 3.2 m x 3.2 m, BEV 10 x 10.
+TINY = Grid(pcr=(0.0, -1.6, -1.0, 3.2, 1.6, 1.0))
+#: A mid-size grid for backbone tests: 80 x 80 pillars, BEV 40 x 40.
+SMALL = Grid(pcr=(0.0, -6.4, -3.0, 12.8, 6.4, 2.0))
+
+
+def _random_batch(grid: Grid, counts: list[int], features: int = 7, margin: float = 0.1,
+                 seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Random points in a box ``margin`` (fraction) larger than the grid range, zero-padded.
+
+    Args:
+        grid: gives the range.
+        counts: real points per frame (the batch is padded to ``max(counts)``).
+        features: F; columns 3.. are random extras.
+        margin: how far outside the range points may fall, as a fraction of the extent.
+        seed: generator seed.
+
+    Returns:
+        points (B, P, F) float32 and mask (B, P) bool.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    lo = torch.tensor(grid.pcr[:3])
+    hi = torch.tensor(grid.pcr[3:])
+    ext = hi - lo
+    P = max(max(counts), 1)
+    points = torch.zeros(len(counts), P, features)
+    mask = torch.zeros(len(counts), P, dtype=torch.bool)
+    for b, n in enumerate(counts):
+        u = torch.rand(n, 3, generator=gen)
+        points[b, :n, :3] = lo - margin * ext + u * (1 + 2 * margin) * ext
+        points[b, :n, 3:] = torch.randn(n, features - 3, generator=gen)
+        mask[b, :n] = True
+    return points, mask
+
+
+@pytest.fixture
+def random_batch():
+    """The :func:`_random_batch` factory."""
+    return _random_batch
+
+
+@pytest.fixture
+def vod_grid() -> Grid:
+    return VOD
+
+
+@pytest.fixture
+def tiny_grid() -> Grid:
+    return TINY
+
+
+@pytest.fixture
+def small_grid() -> Grid:
+    return SMALL
