@@ -142,3 +142,19 @@ class ResizeImage:
         k[1] *= nh / h
         img = None if s.image is None else cv2.resize(s.image, (nw, nh), interpolation=cv2.INTER_AREA)
         return s.replace(image=img, image_size=(nw, nh), img_T_cam=k)
+
+
+@dataclass(frozen=True)
+class SelectFeatures:
+    """Keep the named point features, in this order (TJ4DRadSet's loader uses x, y, z, V_r, Power)."""
+
+    features: tuple[str, ...]
+
+    def __call__(self, s: Sample, rng=None) -> Sample:
+        if tuple(self.features) == s.point_features:
+            return s
+        missing = [f for f in self.features if f not in s.point_features]
+        if missing:
+            raise KeyError(f"frame {s.frame_id}: point features {missing} not in {list(s.point_features)}")
+        idx = [s.point_features.index(f) for f in self.features]
+        return s.replace(points=np.ascontiguousarray(s.points[:, idx]), point_features=tuple(self.features))

@@ -27,6 +27,7 @@ other (tested to 1e-9 in float64).
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 BOX_FIELDS = ("x", "y", "z", "l", "w", "h", "yaw")
 
@@ -47,8 +48,10 @@ _UNIT_CORNERS = np.array(
 )
 
 
-def wrap_angle(angle: np.ndarray | float, offset: float = 0.5, period: float = 2 * np.pi):
-    """Wrap ``angle`` into ``[-offset*period, (1-offset)*period)`` (mmdet3d ``limit_period``)."""
+def wrap_angle(angle, offset: float = 0.5, period: float = 2 * np.pi):
+    """Wrap ``angle`` (array, tensor or float) into ``[-offset*period, (1-offset)*period)`` (``limit_period``)."""
+    if isinstance(angle, torch.Tensor):
+        return angle - torch.floor(angle / period + offset) * period
     return angle - np.floor(angle / period + offset) * period
 
 

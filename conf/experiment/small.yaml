@@ -1,0 +1,22 @@
+# @package _global_
+# CPU preset: the VoD synthetic data at 484x304, 0.32 m pillars (160x160 -> 80x80 BEV of 0.64 m), narrow
+# channels and fewer pillars. Same code paths as the paper preset; combines with view_transform=<name>.
+defaults:
+  - override /grid: vod
+grid:
+  pillar_size: [0.32, 0.32]
+radar:
+  max_pillars: [4000, 8000]
+  pfn_channels: [32]
+  second_channels: [32, 64, 128]
+  second_layers: [2, 3, 3]
+  fpn_channels: [32, 32, 32]
+image:
+  widen_factor: 0.125
+  neck_channels: 32
+  channels: 32
+fusion:
+  out_channels: 64
+head:
+  share_conv_channel: 32
+  head_conv: 32

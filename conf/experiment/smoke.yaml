@@ -1,0 +1,33 @@
+# @package _global_
+# The tiniest preset, for tests and smoke runs: a few small synthetic frames, a coarse grid, minimal widths.
+defaults:
+  - override /grid: vod
+dataset:
+  synth:
+    frames: 12
+    image_size: [242, 152]
+grid:
+  pillar_size: [0.64, 0.64]   # 80 x 80 pillars -> 40 x 40 BEV of 1.28 m
+  z_bins: 5
+  depth_bins: 30
+radar:
+  max_points_per_pillar: 8
+  max_pillars: [1500, 3000]
+  pfn_channels: [16]
+  second_channels: [16, 32, 32]
+  second_layers: [1, 1, 1]
+  fpn_channels: [16, 16, 16]
+image:
+  deepen_factor: 0.33
+  widen_factor: 0.125
+  neck_channels: 16
+  channels: 16
+view_transform:
+  num_convs: 2
+fusion:
+  out_channels: 32
+  num_convs: 1
+head:
+  share_conv_channel: 16
+  head_conv: 16
+  min_radius: 1

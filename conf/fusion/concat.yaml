@@ -1,0 +1,3 @@
+name: concat
+num_convs: 2
+out_channels: 384

@@ -1,0 +1,5 @@
+# LXL-R: the radar branch and the head alone (no image branch, occupancy net or fusion).
+name: lxl_r
+modalities: [radar]
+bev_flip_prob: 0.5
+point_flip_prob: 0.5

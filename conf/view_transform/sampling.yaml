@@ -1,0 +1,2 @@
+name: sampling
+num_convs: 3   # height compression: 3 x (3x3 conv, BN, ReLU)

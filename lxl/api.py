@@ -1,0 +1,36 @@
+"""The small public Python API.
+
+    cfg = lxl.api.compose(["experiment=small", "view_transform=sampling"])
+    model = lxl.api.build_model(cfg)
+    batch = lxl.testing.make_batch(cfg, batch_size=2)
+    losses = model.loss(batch)          # dict[str, Tensor], "loss" is the total
+    dets = model.eval().predict(batch)  # list[Detections], radar frame
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from hydra import compose as hydra_compose
+from hydra import initialize_config_dir
+from omegaconf import DictConfig
+
+from lxl.build import build_grid, build_model
+
+__all__ = ["build_grid", "build_model", "compose", "config_dir"]
+
+
+def config_dir() -> Path:
+    """The ``conf/`` folder (``$LXL_CONF_DIR`` overrides; default: the repository's ``conf/``)."""
+    env = os.environ.get("LXL_CONF_DIR")
+    path = Path(env) if env else Path(__file__).resolve().parents[1] / "conf"
+    if not (path / "train.yaml").exists():
+        raise FileNotFoundError(f"{path}: no train.yaml; set LXL_CONF_DIR to lxl's conf/ folder")
+    return path
+
+
+def compose(overrides: list[str] | None = None, config_name: str = "train") -> DictConfig:
+    """Compose a config from ``conf/`` with Hydra command-line style overrides (no run directory)."""
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        return hydra_compose(config_name=config_name, overrides=list(overrides or []))

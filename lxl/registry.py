@@ -1,0 +1,109 @@
+"""A small typed registry, one per ablated axis (view transform, fusion), with entry points for third parties.
+
+    VIEW_TRANSFORMS = Registry("view transform", ViewTransform, entry_point_group="lxl.view_transforms")
+
+    @VIEW_TRANSFORMS.register("lxl_occupancy")
+    class LXLOccupancy(ViewTransform): ...
+
+The registered short name is the Hydra option name, the MLflow param and the report row. Unknown names fail
+with the list of available ones. Third-party packages register through the entry-point group: each entry
+point's name is the plugin name and its object the class (``mypkg.vt:MyVT``), loaded lazily the first time a
+name is not found among the built-in ones (no import side effects).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from importlib.metadata import entry_points
+from typing import Generic, TypeVar
+
+T = TypeVar("T")
+
+
+class Registry(Generic[T]):
+    """Name -> class, restricted to subclasses of ``base``.
+
+    Args:
+        kind: a human name used in messages ("view transform").
+        base: every registered class must subclass it.
+        entry_point_group: importlib entry-point group scanned for third-party plugins.
+        validate: optional ``validate(name, cls)`` raising ``TypeError`` for a malformed plugin.
+    """
+
+    def __init__(
+        self,
+        kind: str,
+        base: type[T],
+        entry_point_group: str | None = None,
+        validate: Callable[[str, type], None] | None = None,
+    ) -> None:
+        self.kind = kind
+        self.base = base
+        self.entry_point_group = entry_point_group
+        self._validate = validate
+        self._classes: dict[str, type[T]] = {}
+        self._entry_points_loaded = False
+
+    def register(self, name: str) -> Callable[[type[T]], type[T]]:
+        """Class decorator registering ``cls`` under ``name``."""
+
+        def deco(cls: type[T]) -> type[T]:
+            self.add(name, cls)
+            return cls
+
+        return deco
+
+    def add(self, name: str, cls: type[T]) -> None:
+        if not isinstance(name, str) or not name.isidentifier():
+            raise ValueError(f"{self.kind} name {name!r}: expected a short identifier (letters, digits, _)")
+        if not (isinstance(cls, type) and issubclass(cls, self.base)):
+            raise TypeError(f"{self.kind} {name!r}: {cls!r} must subclass {self.base.__qualname__}")
+        if name in self._classes and self._classes[name] is not cls:
+            raise ValueError(f"{self.kind} {name!r} is already registered by {self._classes[name].__module__}")
+        if self._validate is not None:
+            self._validate(name, cls)
+        cls.name = name  # the registered name travels with the class (MLflow param / report row)
+        self._classes[name] = cls
+
+    def _load_entry_points(self) -> None:
+        if self._entry_points_loaded or self.entry_point_group is None:
+            return
+        self._entry_points_loaded = True
+        for ep in entry_points(group=self.entry_point_group):
+            if ep.name in self._classes:
+                continue
+            try:
+                cls = ep.load()
+            except Exception as e:  # a broken third-party plugin must not hide the built-in ones
+                raise ImportError(
+                    f"{self.kind} plugin {ep.name!r} from entry point {ep.value!r} "
+                    f"(group {self.entry_point_group!r}) failed to import: {e}"
+                ) from e
+            self.add(ep.name, cls)
+
+    def get(self, name: str) -> type[T]:
+        """The class registered as ``name``; raises ``KeyError`` listing the available names."""
+        if name not in self._classes:
+            self._load_entry_points()
+        try:
+            return self._classes[name]
+        except KeyError:
+            raise KeyError(
+                f"unknown {self.kind} {name!r}; available: {', '.join(self.names())}"
+            ) from None
+
+    def names(self) -> list[str]:
+        """All names, built-in and third-party, sorted."""
+        self._load_entry_points()
+        return sorted(self._classes)
+
+    def __contains__(self, name: str) -> bool:
+        try:
+            self.get(name)
+        except KeyError:
+            return False
+        return True
+
+    def build(self, name: str, /, **kwargs) -> T:
+        """Instantiate the class registered as ``name`` with ``kwargs``."""
+        return self.get(name)(**kwargs)

@@ -1,0 +1,31 @@
+"""View-transform plugins: image perspective-view features -> the shared BEV grid.
+
+Built-in plugins register on import; third-party ones through the ``lxl.view_transforms`` entry-point group.
+"""
+
+from lxl.view_transform import depth_sampling, lxl_occupancy, sampling  # noqa: F401  (registration)
+from lxl.view_transform.base import (
+    DEPTH,
+    IMAGE_FEATS,
+    KNOWN_NEEDS,
+    RADAR_OCCUPANCY,
+    RADAR_POINTS,
+    VIEW_TRANSFORMS,
+    HeightCompression,
+    ViewTransform,
+    ViewTransformInput,
+    ViewTransformOutput,
+)
+
+__all__ = [
+    "DEPTH",
+    "IMAGE_FEATS",
+    "KNOWN_NEEDS",
+    "RADAR_OCCUPANCY",
+    "RADAR_POINTS",
+    "VIEW_TRANSFORMS",
+    "HeightCompression",
+    "ViewTransform",
+    "ViewTransformInput",
+    "ViewTransformOutput",
+]

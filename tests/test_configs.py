@@ -1,0 +1,41 @@
+"""Every experiment composes with every view transform, and the CPU-sized ones build."""
+
+import pytest
+
+from lxl.api import build_model, compose
+from lxl.view_transform import VIEW_TRANSFORMS
+
+EXPERIMENTS = ["lxl_vod", "lxl_r_vod", "lxl_tj4d", "lxl_r_tj4d", "small", "smoke"]
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+@pytest.mark.parametrize("vt", VIEW_TRANSFORMS.names())
+def test_compose(experiment, vt):
+    cfg = compose([f"experiment={experiment}", f"view_transform={vt}"])
+    assert cfg.view_transform.name == vt
+    assert cfg.model.name == ("lxl_r" if "_r_" in experiment else "lxl")
+
+
+def test_paper_preset_values():
+    cfg = compose(["experiment=lxl_vod"])
+    assert list(cfg.grid.pcr) == [0.0, -25.6, -3.0, 51.2, 25.6, 2.0]
+    assert cfg.image.channels == 384 and cfg.fusion.out_channels == 384 and cfg.grid.z_bins == 5
+    assert cfg.grid.depth_bins == 60 and list(cfg.dataset.image_size) == [1936, 1216]
+    assert cfg.view_transform.name == "lxl_occupancy"
+    tj = compose(["experiment=lxl_tj4d"])
+    assert list(tj.grid.pcr) == [0.0, -39.68, -4.0, 69.12, 39.68, 2.0]
+    assert list(tj.dataset.classes) == ["Car", "Pedestrian", "Cyclist", "Truck"]
+
+
+@pytest.mark.parametrize("experiment", ["small", "smoke", "lxl_r_vod", "lxl_r_tj4d"])
+def test_build(experiment):
+    cfg = compose([f"experiment={experiment}"])
+    model = build_model(cfg)
+    assert (model.camera is None) == ("_r_" in experiment)
+
+
+def test_unknown_view_transform_lists_the_available_ones():
+    cfg = compose(["experiment=smoke"])
+    cfg.view_transform.name = "warp_drive"
+    with pytest.raises(KeyError, match="available: .*lxl_occupancy.*sampling"):
+        build_model(cfg)
