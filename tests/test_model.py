@@ -64,7 +64,8 @@ def test_frozen_pretrained_backbone_gets_no_gradient(tmp_path):
     torch.save({"meta": {}, "state_dict": sd}, tmp_path / "yolox.pth")
     cfg.image.checkpoint = str(tmp_path / "yolox.pth")
     model = build_model(cfg).train()
-    frozen = [n for n, p in model.named_parameters() if n.startswith(("camera.encoder.backbone", "camera.encoder.neck"))]
+    prefixes = ("camera.encoder.backbone", "camera.encoder.neck")
+    frozen = [n for n, p in model.named_parameters() if n.startswith(prefixes)]
     assert frozen and all(not p.requires_grad for n, p in model.named_parameters() if n in frozen)
     for k, v in enc.backbone.state_dict().items():
         torch.testing.assert_close(model.camera.encoder.backbone.state_dict()[k], v)
