@@ -3,12 +3,18 @@
 * :func:`make_batch` — a random but valid :class:`~lxl.types.Batch` for a config: radar points inside the
   point-cloud range, an image of the configured size, the dataset's real calibration scaled to it, and GT
   boxes of the configured classes inside the camera view.
+* :func:`check_view_transform` — the view-transform plugin contract, callable from any plugin's own tests.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from omegaconf import DictConfig
+
+import copy
+import dataclasses
+
+import torch
 
 from lxl.data.synthetic import BICYCLE, CLASSES, SynthConfig
 from lxl.data.torch_data import Collate
@@ -69,4 +75,162 @@ def make_batch(cfg: DictConfig, batch_size: int = 1, seed: int = 0, num_points: 
     return Collate(tuple(cfg.dataset.classes), with_images=with_images)(samples)
 
 
-__all__ = ["config_image_size", "make_batch", "make_sample"]
+def make_view_transform_input(cfg: DictConfig, in_channels: int = 8, strides=(8, 16, 32), batch_size: int = 2,
+                              seed: int = 0, dtype=torch.float32, device="cpu"):
+    """Random inputs for a view transform on ``cfg``'s grid: every field filled (features, depth, occupancy,
+    radar points from :func:`make_batch`), leaf tensors with ``requires_grad``."""
+    from lxl.build import build_grid
+    from lxl.view_transform.base import ViewTransformInput
+
+    grid = build_grid(cfg)
+    batch = make_batch(cfg, batch_size=batch_size, seed=seed, num_points=400)
+    h, w = batch.images.shape[-2:] if batch.images is not None else _padded(config_image_size(cfg))
+    g = torch.Generator().manual_seed(seed)
+    feats, depth = [], []
+    for s in strides:
+        hl, wl = -(-h // s), -(-w // s)
+        feats.append(torch.randn(batch_size, 1, in_channels, hl, wl, generator=g, dtype=torch.float64))
+        depth.append(torch.randn(batch_size, 1, grid.depth_bins, hl, wl, generator=g, dtype=torch.float64))
+    occ = torch.rand(batch_size, grid.nz, grid.ny, grid.nx, generator=g, dtype=torch.float64)
+
+    def leaf(t):
+        return t.to(device=device, dtype=dtype).requires_grad_(True)
+
+    feats = [leaf(f) for f in feats]
+    logits = [leaf(d) for d in depth]
+    return ViewTransformInput(
+        image_feats=tuple(feats), image_shape=(int(h), int(w)),
+        img_T_radar=batch.img_T_radar.to(device=device, dtype=dtype),
+        depth=tuple(torch.softmax(lg, dim=2) for lg in logits), depth_logits=tuple(logits),
+        radar_occupancy=leaf(occ), radar_points=batch.points.to(device=device, dtype=dtype),
+        radar_points_mask=batch.points_mask.to(device), point_features=batch.point_features,
+    ), grid
+
+
+def _padded(size, d=32):
+    w, h = size
+    return -(-h // d) * d, -(-w // d) * d
+
+
+def _restrict(inp, needs):
+    """``inp`` with every field the plugin did not declare set to None."""
+    from lxl.view_transform.base import DEPTH, RADAR_OCCUPANCY, RADAR_POINTS
+
+    return dataclasses.replace(
+        inp,
+        depth=inp.depth if DEPTH in needs else None,
+        depth_logits=inp.depth_logits if DEPTH in needs else None,
+        radar_occupancy=inp.radar_occupancy if RADAR_OCCUPANCY in needs else None,
+        radar_points=inp.radar_points if RADAR_POINTS in needs else None,
+        radar_points_mask=inp.radar_points_mask if RADAR_POINTS in needs else None,
+    )
+
+
+def _total(out) -> torch.Tensor:
+    return out.bev.sum() + sum((v for v in out.aux_losses.values()), torch.zeros((), dtype=out.bev.dtype))
+
+
+def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwargs: dict | None = None,
+                         in_channels: int = 8, out_channels: int = 6, strides=(8, 16, 32)) -> dict:
+    """Check a view-transform plugin against the contract; raises ``AssertionError`` naming the broken rule.
+
+    Builds ``plugin_cls(grid, in_channels, out_channels, strides, **plugin_kwargs)`` on ``cfg``'s grid (default: the
+    ``smoke`` experiment) and checks, on random inputs where only the declared ``needs`` are given:
+    output shape ``(B, out_channels, Y, X)`` and channels; finiteness; gradients reaching every declared
+    differentiable input (image features, depth, radar occupancy) and radar points changing the result when
+    declared; independence across batch items (eval mode); a frame with zero radar points; dtype and device
+    following the inputs (float64 here; CUDA too when available).
+
+    Returns:
+        A small report: ``{"out_shape": ..., "needs": ..., "aux_losses": [...]}``.
+    """
+    from lxl.view_transform.base import DEPTH, IMAGE_FEATS, RADAR_OCCUPANCY, RADAR_POINTS, ViewTransform
+
+    if cfg is None:
+        from lxl.api import compose
+
+        cfg = compose(["experiment=smoke"])
+    assert isinstance(plugin_cls, type) and issubclass(plugin_cls, ViewTransform), (
+        f"{plugin_cls!r} must subclass lxl.view_transform.ViewTransform")
+    needs = plugin_cls.needs
+    kwargs = dict(plugin_kwargs or {})
+    inp, grid = make_view_transform_input(cfg, in_channels, strides)
+    torch.manual_seed(0)
+    vt = plugin_cls(grid=grid, in_channels=in_channels, out_channels=out_channels, strides=tuple(strides), **kwargs)
+    assert vt.out_channels == out_channels, f"out_channels attribute {vt.out_channels} != {out_channels}"
+    name = getattr(plugin_cls, "name", plugin_cls.__name__) or plugin_cls.__name__
+    vt.train()
+    x = _restrict(inp, needs)
+    out = vt(x)
+    b = inp.img_T_radar.shape[0]
+    assert tuple(out.bev.shape) == (b, out_channels, grid.ny, grid.nx), (
+        f"{name}: BEV shape {tuple(out.bev.shape)}, expected {(b, out_channels, grid.ny, grid.nx)}")
+    assert torch.isfinite(out.bev).all(), f"{name}: non-finite BEV values"
+    for k, v in out.aux_losses.items():
+        assert v.dim() == 0 and torch.isfinite(v), f"{name}: aux loss {k!r} must be a finite scalar, got {v}"
+    _total(out).backward()
+    declared = {IMAGE_FEATS: list(x.image_feats)}
+    if DEPTH in needs:
+        declared[DEPTH] = list(x.depth_logits)
+    if RADAR_OCCUPANCY in needs:
+        declared[RADAR_OCCUPANCY] = [x.radar_occupancy]
+    for key, tensors in declared.items():
+        ok = any(t.grad is not None and bool(t.grad.abs().sum() > 0) for t in tensors)
+        assert ok, f"{name}: declares {key!r} but no gradient reaches it"
+    vt.eval()
+    with torch.no_grad():
+        ref = vt(x)
+        if RADAR_POINTS in needs:
+            moved = dataclasses.replace(x, radar_points=x.radar_points + torch.tensor([1.5, 0.7, 0.3] + [0.0] * (
+                x.radar_points.shape[-1] - 3), dtype=x.radar_points.dtype))
+            changed = vt(moved)
+            diff = (changed.bev - ref.bev).abs().max() + sum(
+                (changed.aux_losses[k] - ref.aux_losses[k]).abs() for k in ref.aux_losses)
+            assert diff > 0, f"{name}: declares 'radar_points' but moving the points changes nothing"
+        # batch independence: perturb frame 1 everywhere, frame 0 must not change
+        def perturb(t):
+            if t is None or not torch.is_floating_point(t):
+                return t
+            t = t.detach().clone()
+            t[1:] = t[1:] * 1.7 + 0.3
+            return t
+
+        p = dataclasses.replace(
+            x, image_feats=tuple(perturb(f) for f in x.image_feats),
+            depth=None if x.depth is None else tuple(torch.softmax(perturb(lg), 2) for lg in x.depth_logits),
+            radar_occupancy=None if x.radar_occupancy is None else perturb(x.radar_occupancy).clamp(0, 1),
+            radar_points=None if x.radar_points is None else perturb(x.radar_points))
+        torch.testing.assert_close(vt(p).bev[0], ref.bev[0], msg=f"{name}: frame 0 depends on frame 1")
+        # a frame with zero radar points
+        if x.radar_points_mask is not None:
+            mask = x.radar_points_mask.clone()
+            mask[0] = False
+            empty = vt(dataclasses.replace(x, radar_points_mask=mask))
+            assert torch.isfinite(empty.bev).all(), f"{name}: non-finite output for a frame with no radar points"
+        # dtype follows the inputs
+        vt64 = copy.deepcopy(vt).double()
+        out64 = vt64(_restrict(_cast(inp, torch.float64), needs))
+        assert out64.bev.dtype == torch.float64, f"{name}: output dtype {out64.bev.dtype} for float64 inputs"
+        if torch.cuda.is_available():
+            vtc = copy.deepcopy(vt).cuda()
+            outc = vtc(_restrict(_cast(inp, torch.float32, "cuda"), needs))
+            assert outc.bev.is_cuda, f"{name}: output not on the inputs' CUDA device"
+    return {"out_shape": tuple(out.bev.shape), "needs": sorted(needs), "aux_losses": sorted(out.aux_losses)}
+
+
+def _cast(inp, dtype, device=None):
+    def c(t):
+        if t is None:
+            return None
+        t = t.detach()
+        return t.to(device=device or t.device, dtype=dtype) if torch.is_floating_point(t) else t.to(device or t.device)
+
+    return dataclasses.replace(
+        inp, image_feats=tuple(c(f) for f in inp.image_feats), img_T_radar=c(inp.img_T_radar),
+        depth=None if inp.depth is None else tuple(c(d) for d in inp.depth),
+        depth_logits=None if inp.depth_logits is None else tuple(c(d) for d in inp.depth_logits),
+        radar_occupancy=c(inp.radar_occupancy), radar_points=c(inp.radar_points),
+        radar_points_mask=c(inp.radar_points_mask))
+
+
+__all__ = ["check_view_transform", "config_image_size", "make_batch", "make_sample", "make_view_transform_input"]
