@@ -8,13 +8,12 @@
 
 from __future__ import annotations
 
-import numpy as np
-from omegaconf import DictConfig
-
 import copy
 import dataclasses
 
+import numpy as np
 import torch
+from omegaconf import DictConfig
 
 from lxl.data.synthetic import BICYCLE, CLASSES, SynthConfig
 from lxl.data.torch_data import Collate
