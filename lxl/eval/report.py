@@ -1,0 +1,97 @@
+"""Printing and saving evaluation results: a readable table and an atomically written JSON file."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+from lxl.eval import metric_names as mn
+
+
+def _classes_and_metrics(result: dict) -> tuple[list[str], list[str]]:
+    meta = result[mn.META]
+    return list(meta[mn.META_CLASSES]), list(meta[mn.META_METRICS])
+
+
+def _cell(v) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return f"{'-':>7}"
+    return f"{v:7.2f}"
+
+
+def format_table(result: dict) -> str:
+    """A plain-text table: one row per region, columns per class and metric, then the class mean."""
+    meta = result[mn.META]
+    classes, metrics = _classes_and_metrics(result)
+    if meta[mn.META_PROTOCOL] == "tj4d":
+        version = "rules of TJ4DRadSet's released docs/eval.py"
+    elif meta[mn.META_LEGACY_103]:
+        version = "vod-tudelft 1.0.3 wheel, with its +0.01 offsets"
+    else:
+        version = "VoD devkit HEAD"
+    thr = meta[mn.META_IOU_THRESHOLDS]
+    thr_txt = "; ".join(f"{m} " + ", ".join(f"{c} {v:g}" for c, v in thr[m].items()) for m in thr)
+    lines = [
+        f"protocol {meta[mn.META_PROTOCOL]} ({version}), {meta[mn.META_FRAMES]} frames (the prediction files)",
+        f"AP in %, {meta[mn.META_AP_FORMULA_DESCRIPTION]}",
+        f"IoU thresholds: {thr_txt}",
+    ]
+    if meta[mn.META_MISSING_PREDICTIONS]:
+        lines.append(f"WARNING: {len(meta[mn.META_MISSING_PREDICTIONS])} ground-truth frames without a prediction "
+                     "file were not evaluated")
+    width = 7 * len(metrics) + 2 * (len(metrics) - 1)
+    regions = meta[mn.META_REGIONS]
+    rw = max(14, *(len(r) for r in regions)) + 2
+    groups = classes + ["mAP"]
+    lines.append("")
+    lines.append(" " * rw + "   ".join(f"{g:^{width}}" for g in groups))
+    lines.append(f"{'region':<{rw}}" + "   ".join("  ".join(f"{m:>7}" for m in metrics) for _ in groups))
+    for r in regions:
+        vals = result[r]
+        cells = []
+        for g in groups:
+            keys = [mn.map_key(m) if g == "mAP" else mn.ap_key(g, m) for m in metrics]
+            cells.append("  ".join(_cell(vals.get(k)) for k in keys))
+        lines.append(f"{r:<{rw}}" + "   ".join(cells))
+    counts = meta.get(mn.META_NUM_VALID_GT, {})
+    if counts:
+        lines.append("")
+        lines.append("valid ground-truth objects: " + "; ".join(
+            f"{r} " + ", ".join(f"{c} {n}" for c, n in counts[r].items()) for r in regions))
+    return "\n".join(lines)
+
+
+def jsonable(obj):
+    """Replace NaN / inf floats by None (JSON has no NaN) throughout a result."""
+    if isinstance(obj, dict):
+        return {k: jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_json_atomic(path: str | Path, obj) -> Path:
+    """Write ``obj`` as JSON to ``path`` through a temporary file in the same folder and a rename, so that
+    ``path`` is either the previous file or the complete new one, never half-written."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(jsonable(obj), f, indent=2, allow_nan=False)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
