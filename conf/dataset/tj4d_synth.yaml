@@ -3,7 +3,7 @@ kind: tj4d
 synth:
   frames: 300
   seed: 0
-  image_size: [480, 360]
+  image_size: [1280, 960]
 root: ${paths.data_dir}/synth_tj4d_${dataset.synth.frames}f_${dataset.synth.image_size.0}x${dataset.synth.image_size.1}_s${dataset.synth.seed}
 image_size: ${dataset.synth.image_size}
 image_scale: 1.0

@@ -1,8 +1,10 @@
 # @package _global_
-# CPU preset: the VoD synthetic data at 484x304, 0.32 m pillars (160x160 -> 80x80 BEV of 0.64 m), narrow
+# CPU preset: the VoD synthetic data shrunk to 484x304 at load time, 0.32 m pillars (160x160 -> 80x80 BEV of 0.64 m), narrow
 # channels and fewer pillars. Same code paths as the paper preset; combines with view_transform=<name>.
 defaults:
   - override /grid: vod
+dataset:
+  image_scale: 0.25            # 1936x1216 -> 484x304
 grid:
   pillar_size: [0.32, 0.32]
 radar:

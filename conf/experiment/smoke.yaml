@@ -5,7 +5,7 @@ defaults:
 dataset:
   synth:
     frames: 12
-    image_size: [242, 152]
+  image_scale: 0.125           # 1936x1216 -> 242x152
 grid:
   pillar_size: [0.64, 0.64]   # 80 x 80 pillars -> 40 x 40 BEV of 1.28 m
   z_bins: 5

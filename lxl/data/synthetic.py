@@ -26,7 +26,9 @@ gives identical bytes, frames can be generated in any order, and an interrupted 
 
 from __future__ import annotations
 
+import functools
 import json
+import multiprocessing
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -102,7 +104,7 @@ class SynthConfig:
     image_size: tuple[int, int] = (484, 304)
     val_fraction: float = 0.25
     jpeg_quality: int = 92
-    version: int = 1  # bump when the generator's output changes
+    version: int = 2  # bump when the generator's output changes
 
     @property
     def native_size(self) -> tuple[int, int]:
@@ -256,9 +258,10 @@ def _cuboid_faces(box: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
 class _Canvas:
     """Draws radar-frame geometry into an image (and an object-id buffer) through the calibration."""
 
-    def __init__(self, image: np.ndarray, img_T_cam: np.ndarray, cam_T_radar: np.ndarray) -> None:
-        self.image = image
-        self.ids = np.zeros(image.shape[:2], np.int32)
+    def __init__(self, image: np.ndarray | None, img_T_cam: np.ndarray, cam_T_radar: np.ndarray,
+                 size: tuple[int, int] | None = None) -> None:
+        self.image = image  # None: only masks / ids are drawn
+        self.ids = np.zeros(image.shape[:2] if image is not None else size[::-1], np.int32)
         self.p2, self.t = img_T_cam, cam_T_radar
         self.cam_pos = np.linalg.inv(cam_T_radar)[:3, 3]
         self.lights: list[tuple[np.ndarray, tuple]] = []  # emitters, drawn after the exposure is applied
@@ -268,7 +271,8 @@ class _Canvas:
         if np.any(d < 0.3):
             return
         q = np.round(uv * 16).astype(np.int32)  # 4 fractional bits for sub-pixel accuracy
-        cv2.fillConvexPoly(self.image, q, colour, lineType=cv2.LINE_AA, shift=4)
+        if self.image is not None:
+            cv2.fillConvexPoly(self.image, q, colour, lineType=cv2.LINE_AA, shift=4)
         if obj_id:
             cv2.fillConvexPoly(self.ids, q, obj_id, shift=4)
         if mask is not None:
@@ -353,8 +357,8 @@ def _render(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> tuple[n
     p2, t = cfg.calibration()
     img = np.zeros((h, w, 3), np.float32)
     # sky gradient
-    sky_top, sky_bottom = np.array([200, 140, 90]), np.array([235, 215, 200])
-    a = np.linspace(0, 1, h)[:, None, None]
+    sky_top, sky_bottom = np.array([200, 140, 90], np.float32), np.array([235, 215, 200], np.float32)
+    a = np.linspace(0, 1, h, dtype=np.float32)[:, None, None]
     img[:] = sky_top * (1 - a) + sky_bottom * a
     cv = _Canvas(img, p2, t)
     gz = scene.ground_z
@@ -397,29 +401,39 @@ def _render(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> tuple[n
     visible = []
     for i, o in enumerate(scene.objects):
         m = np.zeros((h, w), np.uint8)
-        solo = _Canvas(np.zeros((h, w, 3), np.float32), p2, t)
+        solo = _Canvas(None, p2, t, size=(w, h))
         _draw_object(solo, o, 0, mask=m)
         full = int(m.sum())
         visible.append(float((cv.ids == i + 1).sum()) / full if full else 0.0)
     # lighting and sensor
-    noise_lo = cv2.resize(rng.normal(0, 1, (max(h // 16, 2), max(w // 16, 2))).astype(np.float32), (w, h))
-    img += noise_lo[..., None] * 8.0
+    noise_lo = cv2.resize(rng.standard_normal((max(h // 16, 2), max(w // 16, 2)), dtype=np.float32), (w, h))
+    img += noise_lo[..., None] * np.float32(8.0)
+    scale = max(w / 484.0, 1.0)  # blur radii follow the resolution
+
+    def sensor_noise(sigma: float) -> np.ndarray:
+        # a random 128 x 128 tile of per-pixel noise, tiled from a random offset (cheap at full resolution)
+        tile = rng.standard_normal((128, 128, 3), dtype=np.float32) * np.float32(sigma)
+        reps = (-(-h // 128) + 1, -(-w // 128) + 1, 1)
+        oy, ox = (int(v) for v in rng.integers(0, 128, 2))
+        return np.tile(tile, reps)[oy:oy + h, ox:ox + w]
+
     if scene.lighting == "dark":
-        img = img * rng.uniform(0.18, 0.3) + np.array([12.0, 4.0, 0.0])
+        img = img * np.float32(rng.uniform(0.18, 0.3)) + np.array([12.0, 4.0, 0.0], np.float32)
         cv.image = img
         for pts, col in cv.lights:  # lights keep their brightness at night
             cv.poly(pts, col)
-        img = cv.image + rng.normal(0, 7.0, img.shape)
+        img = cv.image + sensor_noise(7.0)
     elif scene.lighting == "shiny":
-        img = img * rng.uniform(1.3, 1.7) + 25.0
-        bloom = cv2.GaussianBlur(np.clip(img - 200.0, 0, 1e4), (0, 0), 8)
-        img = img + 0.6 * bloom
-        img += rng.normal(0, 3.0, img.shape)
+        img = img * np.float32(rng.uniform(1.3, 1.7)) + np.float32(25.0)
+        small = cv2.resize(np.clip(img - 200.0, 0, 1e4), (max(w // 4, 1), max(h // 4, 1)), interpolation=cv2.INTER_AREA)
+        bloom = cv2.resize(cv2.GaussianBlur(small, (0, 0), 2.0 * scale), (w, h))  # sigma 8 px at 484 wide
+        img = img + np.float32(0.6) * bloom
+        img += sensor_noise(3.0)
     else:
-        img = img * rng.uniform(0.85, 1.12)
-        img += rng.normal(0, 3.0, img.shape)
-    img = cv2.GaussianBlur(img, (0, 0), 0.6)
-    return np.clip(img, 0, 255).astype(np.uint8), visible
+        img = img * np.float32(rng.uniform(0.85, 1.12))
+        img += sensor_noise(3.0)
+    out = np.clip(img, 0, 255).astype(np.uint8)
+    return cv2.GaussianBlur(out, (0, 0), 0.6 * scale), visible
 
 
 # ----------------------------------------------------------------------------------------------- radar ---
@@ -684,8 +698,34 @@ def _pose_json(cfg: SynthConfig, index: int, ego_x: float) -> str:
     return "\n".join(json.dumps({k: flat}) for k in ("odomToCamera", "mapToCamera", "UTMToCamera")) + "\n"
 
 
-def generate_dataset(root: str | Path, cfg: SynthConfig, progress: bool = True) -> Path:
+def _write_frame(root: Path, cfg: SynthConfig, i: int) -> None:
+    """Generate frame ``i`` and write its files (each atomically: temp file + rename)."""
+    layout = _Layout(root, cfg.format)
+    fid = str(i).zfill(cfg.id_digits)
+    fr = generate_frame(cfg, i)
+    calib = fr["calib"].encode()
+    _write_atomic(layout.calib / f"{fid}.txt", calib)
+    _write_atomic(layout.label / f"{fid}.txt", fr["label"].encode())
+    _write_atomic(layout.tags / f"{fid}.json", (fr["tags"] + "\n").encode())
+    if layout.pose:
+        _write_atomic(layout.pose / f"{fid}.json", _pose_json(cfg, i, 5.0 * (i + 1)).encode())
+    pts = fr["points"]
+    if cfg.format == "vod":
+        t = pts[:, 6]
+        for variant, n_scans in (("radar", 1), ("radar_3frames", 3), ("radar_5frames", 5)):
+            base = layout.radar[variant]
+            _write_atomic(base / "calib" / f"{fid}.txt", calib)
+            _write_atomic(base / "velodyne" / f"{fid}.bin", pts[t > -n_scans].tobytes())
+    else:
+        _write_atomic(layout.radar["velodyne"] / "velodyne" / f"{fid}.bin", pts.tobytes())
+    ext = ".jpg" if cfg.format == "vod" else ".png"
+    _write_atomic(layout.image / f"{fid}{ext}", fr["image"])  # last: its presence marks the frame complete
+
+
+def generate_dataset(root: str | Path, cfg: SynthConfig, progress: bool = True, workers: int | None = None) -> Path:
     """Write ``cfg.frames`` frames under ``root`` in the real layout; returns the dataset folder.
+
+    ``workers`` processes generate frames in parallel (default: the CPUs, for 32 frames or more).
 
     ``root`` becomes the ``view_of_delft_PUBLIC`` (VoD) or ``TJ4DRadSet_4DRadar`` (TJ4D) folder. Re-running
     with the same config resumes: frames whose files all exist are skipped (their bytes would be identical).
@@ -716,29 +756,21 @@ def generate_dataset(root: str | Path, cfg: SynthConfig, progress: bool = True) 
                     link.symlink_to(os.path.relpath(target, base))
     _write_atomic(manifest, (want + "\n").encode())
     ids = [str(i).zfill(cfg.id_digits) for i in range(cfg.frames)]
-    ext = ".jpg" if cfg.format == "vod" else ".png"
-    ego_x = 0.0
-    for i, fid in enumerate(tqdm(ids, desc=f"synth {cfg.format}", unit="frame", disable=not progress)):
-        ego_x += 5.0
-        if all(p.exists() for p in layout.frame_files(fid)):
-            continue
-        fr = generate_frame(cfg, i)
-        calib = fr["calib"].encode()
-        _write_atomic(layout.calib / f"{fid}.txt", calib)
-        _write_atomic(layout.label / f"{fid}.txt", fr["label"].encode())
-        _write_atomic(layout.tags / f"{fid}.json", (fr["tags"] + "\n").encode())
-        if layout.pose:
-            _write_atomic(layout.pose / f"{fid}.json", _pose_json(cfg, i, ego_x).encode())
-        pts = fr["points"]
-        if cfg.format == "vod":
-            t = pts[:, 6]
-            for variant, n_scans in (("radar", 1), ("radar_3frames", 3), ("radar_5frames", 5)):
-                base = layout.radar[variant]
-                _write_atomic(base / "calib" / f"{fid}.txt", calib)
-                _write_atomic(base / "velodyne" / f"{fid}.bin", pts[t > -n_scans].tobytes())
-        else:
-            _write_atomic(layout.radar["velodyne"] / "velodyne" / f"{fid}.bin", pts.tobytes())
-        _write_atomic(layout.image / f"{fid}{ext}", fr["image"])
+    todo = [i for i, fid in enumerate(ids) if not all(p.exists() for p in layout.frame_files(fid))]
+    if workers is None:  # a process pool pays off only for a few dozen frames or more
+        workers = min(os.cpu_count() or 1, len(todo) // 16)
+    workers = max(1, min(int(workers), len(todo)))
+    bar = tqdm(total=len(ids), initial=len(ids) - len(todo), desc=f"synth {cfg.format}", unit="frame",
+               disable=not progress)
+    if workers == 1:
+        for i in todo:
+            _write_frame(root, cfg, i)
+            bar.update()
+    else:  # frames are independent (seeded by index), so the bytes do not depend on the worker count
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            for _ in pool.imap_unordered(functools.partial(_write_frame, root, cfg), todo):
+                bar.update()
+    bar.close()
     n_val = int(round(cfg.frames * cfg.val_fraction)) if cfg.frames > 1 else 0
     n_train = cfg.frames - n_val
     train, val = ids[:n_train], ids[n_train:] or ids[-1:]

@@ -3,7 +3,14 @@
 Built-in plugins register on import; third-party ones through the ``lxl.view_transforms`` entry-point group.
 """
 
-from lxl.view_transform import depth_sampling, lxl_occupancy, sampling  # noqa: F401  (registration)
+from lxl.view_transform import (  # noqa: F401  (registration of the built-in plugins)
+    crn_occupancy,
+    depth_sampling,
+    depth_supervised,
+    lss_splat,
+    lxl_occupancy,
+    sampling,
+)
 from lxl.view_transform.base import (
     DEPTH,
     IMAGE_FEATS,

@@ -1,0 +1,197 @@
+"""``crn_occupancy`` — radar 3-D occupancy grids in the image frustum, CRN style (LXL paper Sec. IV-D "Ablation
+Study", Table "Ablation studies on image feature lifting and radar assistance", row "Sampling / 3D Occupancy Grids
+(CRN)"; CRN's radar-assisted view transform, ``shared/notes/MODEL.md`` §2.3-2.4).
+
+The radar points are projected onto the image plane and voxelised into the frustum of one feature level
+(``frustum_level``, default the stride-16 one): D depth bins (``floor(d / step)``) x h_l rows x w_l columns, the
+cell of pixel (u, v) being ``(floor(v h_l / H), floor(u w_l / W))`` (= ``floor(v / s)``, ``floor(u / s)`` on the
+padded input), with per-cell inputs [occupied, log(1 + count), mean of the non-xyz point features]. A few dense
+3-D convs and a sigmoid turn them into an occupancy in image coordinates (B, N, D, h_l, w_l), with a low prior
+(final bias ``logit(0.01) = -4.595``, as CRN). The 4-D radar measures elevation, so the grid is 3-D rather than
+CRN's 2-D (depth x width) map, and since the lift is sampling rather than splatting, the occupancy is resampled
+trilinearly at every voxel centre's (u, v, d), exactly as the depth is, and multiplies the plain sampled image
+features: ``voxels = cat(sum_l F_l D_l, (sum_l F_l) O_crn)``, then height compression with 2 C_I channels per
+height bin. The per-frame projection + voxelisation + 3-D convs are the cost the paper calls time-consuming.
+
+Input -> output: per level features (B, N, C_I, h_l, w_l), depth (B, N, D, h_l, w_l), radar points (B, P, F) with
+mask (B, P) -> BEV (B, out_channels, Y, X).
+Differs from ``lxl_occupancy`` by where the occupancy comes from: voxelised radar points in the image frustum of
+each camera, refined by 3-D convs and resampled to the voxels, instead of a 1x1 conv on the radar BEV that
+predicts the occupancy directly on the voxel grid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from lxl.geometry.grid import Grid
+from lxl.view_transform.base import (
+    DEPTH,
+    IMAGE_FEATS,
+    RADAR_POINTS,
+    VIEW_TRANSFORMS,
+    HeightCompression,
+    ViewTransform,
+    ViewTransformInput,
+    ViewTransformOutput,
+)
+from lxl.view_transform.depth_supervised import project_points
+from lxl.view_transform.lift import project_voxels, sample_depth_literal, sample_features_literal, to_voxels
+
+VOD_POINT_FEATURES = ("x", "y", "z", "rcs", "v_r", "v_r_comp", "time")
+
+
+def frustum_cell_channels(num_point_features: int) -> int:
+    """Input channels of a frustum cell for F point columns: occupied, log(1 + count), F - 3 feature means."""
+    return 2 + num_point_features - 3
+
+
+def voxelize_frustum(
+    points: torch.Tensor, mask: torch.Tensor, img_T_radar: torch.Tensor, image_shape: tuple[int, int],
+    frustum_shape: tuple[int, int], grid: Grid,
+) -> torch.Tensor:
+    """Scatter radar points into each camera's image frustum (depth bins x feature rows x feature columns).
+
+    A point is kept if it is real, in front of the camera (d > 1e-5) and inside the frustum: ``0 <= u < W``,
+    ``0 <= v < H`` and ``0 <= floor(d / step) < D``; the others are dropped.
+
+    Args:
+        points: (B, P, F) radar points; x, y, z in metres first, then the (normalised) features.
+        mask: (B, P) bool, real points.
+        img_T_radar: (B, N, 4, 4) radar -> ``[u*d, v*d, d, 1]``.
+        image_shape: (H, W) of the padded input image.
+        frustum_shape: (h, w) of the feature level.
+        grid: D = ``grid.depth_bins`` bins of ``step = grid.max_depth / D`` metres.
+
+    Returns:
+        (B, N, 2 + F - 3, D, h, w) cell inputs (at least float32): channel 0 = occupied (0/1), 1 = log(1 + count),
+        2.. = mean of point columns 3.. over the cell's points (0 in empty cells).
+    """
+    big_h, big_w = image_shape
+    h, w = frustum_shape
+    nbins = grid.depth_bins
+    u, v, d, front = project_points(points, img_T_radar)  # each (B, N, P)
+    b, n, _ = d.shape
+    col = torch.floor(u * (w / big_w))  # = floor(u / stride) when W = w * stride
+    row = torch.floor(v * (h / big_h))
+    k = torch.floor(d / grid.depth_bin_size)
+    keep = (mask.to(torch.bool)[:, None] & front & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+            & (k >= 0) & (k < nbins))  # (B, N, P)
+    cam_index = torch.arange(b * n, device=d.device).view(b, n, 1)  # (B, N, 1) flat camera index
+    flat = ((cam_index * nbins + k.clamp(0, nbins - 1).long()) * h + row.clamp(0, h - 1).long()) * w \
+        + col.clamp(0, w - 1).long()  # (B, N, P) flat cell index of (b*N + n, k, row, col)
+    extra = points[..., 3:].to(d.dtype)[:, None].expand(-1, n, -1, -1)  # (B, P, F-3) -> (B, N, P, F-3)
+    vals = torch.cat([torch.ones_like(d)[..., None], extra], dim=-1)[keep]  # (K, 1 + F - 3): count, features
+    acc = d.new_zeros(b * n * nbins * h * w, vals.shape[-1]).index_add_(0, flat[keep], vals)  # (M, 1 + F - 3)
+    count = acc[:, :1]
+    cells = torch.cat([(count > 0).to(acc.dtype), torch.log1p(count), acc[:, 1:] / count.clamp(min=1)], dim=1)
+    cells = cells.view(b, n, nbins, h, w, cells.shape[-1])  # (M, C) -> (B, N, D, h, w, C)
+    return cells.permute(0, 1, 5, 2, 3, 4)  # (B, N, D, h, w, C) -> (B, N, C, D, h, w)
+
+
+class FrustumOccupancyNet(nn.Module):
+    """Dense 3-D convs on the frustum grid: ``num_layers`` x [Conv3d 3x3x3 + BN + ReLU], Conv3d 1x1x1 -> 1, sigmoid.
+
+    (B', C_in, D, h, w) -> (B', D, h, w) occupancy in (0, 1).
+
+    Args:
+        in_channels: C_in of the cell inputs.
+        width: channels of the hidden convs.
+        num_layers: number of 3x3x3 conv blocks.
+        prior: initial occupancy everywhere (the last bias is ``logit(prior)``; CRN's ``bias_init_with_prob(0.01)``).
+    """
+
+    def __init__(self, in_channels: int, width: int = 16, num_layers: int = 3, prior: float = 0.01) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        c = in_channels
+        for _ in range(num_layers):
+            layers += [nn.Conv3d(c, width, 3, padding=1, bias=False), nn.BatchNorm3d(width), nn.ReLU(inplace=True)]
+            c = width
+        self.convs = nn.Sequential(*layers)
+        self.out = nn.Conv3d(c, 1, 1)
+        nn.init.constant_(self.out.bias, -math.log((1 - prior) / prior))
+
+    def forward(self, cells: torch.Tensor) -> torch.Tensor:
+        return self.out(self.convs(cells)).sigmoid()[:, 0]  # (B', 1, D, h, w) -> (B', D, h, w)
+
+
+@VIEW_TRANSFORMS.register("crn_occupancy")
+class CRNOccupancy(ViewTransform):
+    """Depth-based sampling plus a CRN-style frustum occupancy of the radar points.
+
+    Args:
+        grid, in_channels, out_channels, strides: as :class:`ViewTransform`.
+        num_convs: convs of the height compression (it reads 2 * in_channels per height bin).
+        frustum_level: index into ``strides`` of the level whose frustum the points are voxelised into.
+        occ_channels: width of the 3-D convs.
+        occ_layers: number of 3x3x3 conv blocks.
+        occ_prior: initial occupancy (final bias ``logit(occ_prior)``).
+        point_features: names of the radar point columns (x, y, z first); sets the cell input width.
+    """
+
+    needs = frozenset({IMAGE_FEATS, DEPTH, RADAR_POINTS})
+
+    def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int = 3,
+                 frustum_level: int = 1, occ_channels: int = 16, occ_layers: int = 3, occ_prior: float = 0.01,
+                 point_features=VOD_POINT_FEATURES) -> None:
+        super().__init__(grid, in_channels, out_channels, strides)
+        if not 0 <= int(frustum_level) < self.num_levels:
+            raise ValueError(f"view_transform.frustum_level {frustum_level}: expected an index into the "
+                             f"{self.num_levels} levels of strides {self.strides}")
+        self.point_features = tuple(str(f) for f in point_features)
+        if self.point_features[:3] != ("x", "y", "z"):
+            raise ValueError(f"view_transform.point_features {list(self.point_features)}: expected x, y, z first")
+        self.frustum_level = int(frustum_level)
+        self.occupancy_net = FrustumOccupancyNet(frustum_cell_channels(len(self.point_features)), int(occ_channels),
+                                                 int(occ_layers), float(occ_prior))
+        self.compress = HeightCompression(2 * in_channels, grid.nz, out_channels, num_convs)
+
+    def voxelize(self, inp: ViewTransformInput) -> torch.Tensor:
+        """The radar cell inputs on the frustum of ``frustum_level``: (B, N, C_in, D, h, w) in the features' dtype."""
+        pts = inp.radar_points
+        if pts is None or inp.radar_points_mask is None:
+            raise ValueError(f"view transform {self.name!r}: ViewTransformInput.radar_points and radar_points_mask "
+                             "are required")
+        names = tuple(inp.point_features)
+        if (names and names != self.point_features) or pts.shape[-1] != len(self.point_features):
+            raise ValueError(f"view transform {self.name!r}: radar points have columns {list(names)} "
+                             f"(F={pts.shape[-1]}) but view_transform.point_features is {list(self.point_features)}")
+        feat = inp.image_feats[self.frustum_level]
+        cells = voxelize_frustum(pts, inp.radar_points_mask, inp.img_T_radar, inp.image_shape,
+                                 tuple(feat.shape[-2:]), self.grid)
+        return cells.to(feat.dtype)
+
+    def predict_occupancy(self, cells: torch.Tensor) -> torch.Tensor:
+        """(B, N, C_in, D, h, w) cell inputs -> (B, N, D, h, w) occupancy in image coordinates."""
+        occ = self.occupancy_net(cells.flatten(0, 1))  # (B, N, C_in, D, h, w) -> (B*N, C_in, D, h, w) -> (B*N,D,h,w)
+        return occ.unflatten(0, cells.shape[:2])  # (B*N, D, h, w) -> (B, N, D, h, w)
+
+    def lift(self, inp: ViewTransformInput, occupancy: torch.Tensor) -> torch.Tensor:
+        """``cat(sum_l F_l D_l, (sum_l F_l) O)``, masked and summed over cameras.
+
+        Args:
+            inp: features and depth per level.
+            occupancy: (B, N, D, h, w) frustum occupancy, sampled trilinearly at the voxel centres' (u, v, d).
+
+        Returns:
+            (B, 2C, Z, Y, X): channels [0, C) are ``depth_sampling``'s voxels, [C, 2C) the occupancy-weighted ones.
+        """
+        proj = project_voxels(self.grid, inp.img_T_radar, inp.image_shape)
+        weighted, plain = 0, 0
+        for fl, dl in zip(inp.image_feats, inp.depth):
+            s = sample_features_literal(fl, proj)  # (B, N, C, V)
+            weighted = weighted + s * sample_depth_literal(dl, proj)[:, :, None]
+            plain = plain + s
+        occ = sample_depth_literal(occupancy.to(plain.dtype), proj)[:, :, None]  # (B, N, V) -> (B, N, 1, V)
+        vox = torch.cat([weighted, plain * occ], dim=2)  # (B, N, 2C, V)
+        vox = (vox * proj.mask[:, :, None].to(vox.dtype)).sum(1)  # (B, N, 2C, V) -> (B, 2C, V)
+        return to_voxels(vox, self.grid)  # (B, 2C, V) -> (B, 2C, Z, Y, X)
+
+    def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
+        occupancy = self.predict_occupancy(self.voxelize(inp))  # (B, N, D, h, w)
+        vox = self.lift(inp, occupancy)
+        return ViewTransformOutput(bev=self.compress(vox), voxels=vox)

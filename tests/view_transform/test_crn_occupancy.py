@@ -1,0 +1,173 @@
+"""Oracles for ``crn_occupancy``: a hand-placed point's frustum cell, the voxelisation against a naive loop, an
+occupancy of ones against ``lxl_occupancy``, gradients into the 3-D convs, the contract and one training step."""
+
+import math
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+import lxl.view_transform.crn_occupancy  # noqa: F401  (registers "crn_occupancy")
+from lxl.api import build_model, compose
+from lxl.geometry.grid import Grid
+from lxl.testing import check_view_transform, make_batch, make_view_transform_input
+from lxl.view_transform import VIEW_TRANSFORMS, ViewTransformInput
+from lxl.view_transform.crn_occupancy import CRNOccupancy, voxelize_frustum
+from lxl.view_transform.lift import project_voxels
+
+# The hand calibration of test_sampling_family: camera 1 m above the radar looking along +x
+# (x_cam = -y, y_cam = 1 - z, z_cam = x), f = 200 px, principal point (128, 64), image 256 x 128.
+# So u = 128 + 200 * (-y) / x, v = 64 + 200 * (1 - z) / x, d = x.
+CAM_T_RADAR = torch.tensor([[0.0, -1, 0, 0], [0, 0, -1, 1.0], [1, 0, 0, 0], [0, 0, 0, 1]])
+K = torch.tensor([[200.0, 0, 128, 0], [0, 200, 64, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+IMG_T_RADAR = (K @ CAM_T_RADAR)[None, None]  # (B=1, N=1, 4, 4)
+IMAGE_HW = (128, 256)
+GRID = Grid(pcr=(0.0, -6.4, -2.0, 25.6, 6.4, 2.0), pillar_size=(0.4, 0.4), bev_stride=2, z_bins=4,
+            depth_bins=30, max_depth=30.0)  # 32 x 16 BEV of 0.8 m, 4 height bins, 30 depth bins of 1 m
+FEATURES = ("x", "y", "z", "rcs", "v_r")
+
+
+def point_at(u: float, v: float, d: float, rcs: float = 0.0, vr: float = 0.0) -> list[float]:
+    """The radar point (x, y, z, rcs, v_r) that the hand calibration projects to pixel (u, v) at depth d."""
+    return [d, -(u - 128) * d / 200, 1 - (v - 64) * d / 200, rcs, vr]
+
+
+def voxelize(points, mask, stride=16):
+    pts = torch.tensor(points, dtype=torch.float64).reshape(1, -1, 5)  # (B=1, P, 5)
+    m = torch.tensor(mask).reshape(1, -1)
+    return voxelize_frustum(pts, m, IMG_T_RADAR.double(), IMAGE_HW, (128 // stride, 256 // stride), GRID)
+
+
+def test_a_hand_placed_point_lands_in_its_frustum_cell():
+    # x = 10.5, y = -0.55125, z = 0.44875 -> u = 128 + 200 * 0.55125 / 10.5 = 138.5, v = 74.5, d = 10.5:
+    # stride 16 -> column floor(138.5 / 16) = 8, row floor(74.5 / 16) = 4, depth bin floor(10.5 / 1) = 10
+    pts = [[10.5, -0.55125, 0.44875, 2.0, -1.0], point_at(143.0, 79.0, 10.9, 4.0, 3.0),  # the same cell
+           point_at(100.5, 60.5, 31.0), [-5.0, 0.0, 0.0, 0.0, 0.0], point_at(300.5, 60.5, 10.0),  # dropped
+           point_at(100.5, 60.5, 10.0, 9.0)]  # a padding slot
+    cells = voxelize(pts, [True, True, True, True, True, False])
+    assert cells.shape == (1, 1, 2 + 2, 30, 8, 16)  # (B, N, occupied + log-count + 2 features, D, h, w)
+    occupied = cells[0, 0, 0].nonzero().tolist()
+    assert occupied == [[10, 4, 8]]
+    torch.testing.assert_close(cells[0, 0, :, 10, 4, 8], torch.tensor([1.0, math.log(3.0), 3.0, 1.0],
+                                                                      dtype=torch.float64))  # mean rcs, v_r
+    assert float(cells.abs().sum()) == pytest.approx(1 + math.log(3) + 3 + 1)
+
+
+def test_voxelisation_equals_a_naive_loop_on_random_points():
+    g = torch.Generator().manual_seed(0)
+    b, p, stride = 2, 300, 8
+    h, w = 128 // stride, 256 // stride
+    pts = torch.stack([torch.rand(b, p, generator=g) * 40 - 5, torch.randn(b, p, generator=g) * 3,
+                       torch.randn(b, p, generator=g), torch.randn(b, p, generator=g),
+                       torch.randn(b, p, generator=g)], -1).double()  # (B, P, 5)
+    pts[:, :60, :3] = torch.tensor(point_at(150.5, 70.5, 11.5)[:3], dtype=torch.float64) + 0.02 * pts[:, :60, :3]
+    mask = torch.rand(b, p, generator=g) > 0.1
+    t = IMG_T_RADAR.double().expand(b, 1, 4, 4)
+    got = voxelize_frustum(pts, mask, t, IMAGE_HW, (h, w), GRID)
+    expected = torch.zeros(b, 1, 4, 30, h, w, dtype=torch.float64)
+    count = torch.zeros(b, 30, h, w)
+    for i in range(b):
+        for (x, y, z, rcs, vr), keep in zip(pts[i].tolist(), mask[i].tolist()):
+            if not keep or x <= 1e-5:
+                continue
+            u, v, k = 128 + 200 * -y / x, 64 + 200 * (1 - z) / x, math.floor(x / 1.0)
+            col, row = math.floor(u / stride), math.floor(v / stride)
+            if 0 <= col < w and 0 <= row < h and 0 <= k < 30:
+                count[i, k, row, col] += 1
+                expected[i, 0, 2:, k, row, col] += torch.tensor([rcs, vr], dtype=torch.float64)
+    nz = count > 0
+    expected[:, 0, 0] = nz.double()
+    expected[:, 0, 1] = torch.log1p(count.double())
+    expected[:, 0, 2:] /= count.clamp(min=1)[:, None].double()
+    assert int(nz.sum()) > 50 and int(count.max()) > 1
+    torch.testing.assert_close(got, expected)
+
+
+def _inputs(b=1, c=6, strides=(8, 16), seed=0):
+    g = torch.Generator().manual_seed(seed)
+    feats = [torch.randn(b, 1, c, 128 // s, 256 // s, generator=g) for s in strides]
+    depth = [torch.softmax(torch.randn(b, 1, GRID.depth_bins, 128 // s, 256 // s, generator=g), 2) for s in strides]
+    pts = torch.tensor([point_at(138.5, 74.5, 10.5, 1.0, 1.0)] * b).reshape(b, 1, 5)
+    return ViewTransformInput(
+        image_feats=tuple(feats), image_shape=IMAGE_HW, img_T_radar=IMG_T_RADAR.expand(b, 1, 4, 4), depth=tuple(depth),
+        depth_logits=tuple(d.log() for d in depth), radar_points=pts,
+        radar_points_mask=torch.ones(b, 1, dtype=torch.bool), point_features=FEATURES)
+
+
+def test_occupancy_of_ones_reproduces_lxl_occupancy_with_ones():
+    inp = _inputs()
+    kw = dict(grid=GRID, in_channels=6, out_channels=8, strides=(8, 16))
+    vt = CRNOccupancy(**kw, point_features=FEATURES)
+    lxl = VIEW_TRANSFORMS.build("lxl_occupancy", **kw)
+    ref = lxl(ViewTransformInput(**{**inp.__dict__, "radar_occupancy": torch.ones(1, GRID.nz, GRID.ny, GRID.nx)}))
+    ones = torch.ones(1, 1, GRID.depth_bins, 128 // 16, 256 // 16)
+    vox = vt.lift(inp, ones)  # (1, 12, Z, Y, X)
+    assert vt.compress.in_channels == 12
+    # the depth half is depth_sampling's everywhere
+    torch.testing.assert_close(vox[:, :6], ref.voxels[:, :6])
+    # the radar half is sum_l F_l wherever the trilinear sample of the ones volume is 1, i.e. at least half a
+    # frustum cell (8 px) from the image border and half a depth bin from 0 and max_depth (zero padding beyond)
+    proj = project_voxels(GRID, IMG_T_RADAR, IMAGE_HW)
+    u, v, d = proj.pixels[0, 0, :, 0], proj.pixels[0, 0, :, 1], proj.metric_depth[0, 0]
+    inner = proj.mask[0, 0] & (u > 8) & (u < 248) & (v > 8) & (v < 120) & (d > 0.5) & (d < 29.5)
+    got, want = vox[0, 6:].reshape(6, -1), ref.voxels[0, 6:].reshape(6, -1)  # (C, V)
+    assert inner.sum() > 100
+    torch.testing.assert_close(got[:, inner], want[:, inner])
+    assert bool(((got.abs() <= want.abs() + 1e-6) | ~proj.mask[0, 0]).all())  # attenuated at the borders only
+    assert float(vt.lift(inp, torch.zeros_like(ones))[:, 6:].abs().sum()) == 0
+
+
+def test_gradients_reach_the_3d_convs_and_the_prior_is_low():
+    cfg = compose(["experiment=smoke"])
+    inp, grid = make_view_transform_input(cfg, in_channels=4)
+    vt = CRNOccupancy(grid, 4, 6, (8, 16, 32), num_convs=1)
+    assert float(vt.occupancy_net.out.bias.detach()) == pytest.approx(-4.595, abs=1e-3)
+    vt(inp).bev.square().mean().backward()
+    convs = [m for m in vt.occupancy_net.modules() if isinstance(m, torch.nn.Conv3d)]
+    assert len(convs) == 4
+    for m in convs:
+        assert m.weight.grad is not None and float(m.weight.grad.abs().sum()) > 0
+
+
+def test_zero_point_frames_are_finite():
+    cfg = compose(["experiment=smoke"])
+    inp, grid = make_view_transform_input(cfg, in_channels=4)
+    vt = CRNOccupancy(grid, 4, 6, (8, 16, 32), num_convs=1).eval()
+    empty = ViewTransformInput(**{**inp.__dict__, "radar_points_mask": torch.zeros_like(inp.radar_points_mask)})
+    cells = vt.voxelize(empty)
+    assert cells.shape == (2, 1, 6, grid.depth_bins, 10, 16) and float(cells.abs().sum()) == 0
+    occ = vt.predict_occupancy(cells)
+    assert torch.isfinite(occ).all() and occ.shape == (2, 1, grid.depth_bins, 10, 16)
+    with torch.no_grad():
+        out = vt(empty)
+    assert torch.isfinite(out.bev).all() and torch.isfinite(out.voxels).all()
+
+
+def test_contract_with_the_yaml_options():
+    cfg = compose(["experiment=smoke", "view_transform=crn_occupancy"])
+    kwargs = OmegaConf.to_container(cfg.view_transform, resolve=True)
+    assert kwargs.pop("name") == "crn_occupancy" and kwargs["frustum_level"] == 1
+    assert kwargs["point_features"] == list(cfg.dataset.features)
+    report = check_view_transform(VIEW_TRANSFORMS.get("crn_occupancy"), cfg, kwargs)
+    assert report["out_shape"] == (2, 6, 40, 40)
+
+
+def test_wrong_point_columns_fail_loudly():
+    inp = _inputs()
+    vt = CRNOccupancy(GRID, 6, 8, (8, 16))  # default: VoD's 7 columns
+    with pytest.raises(ValueError, match="point_features"):
+        vt(inp)
+    with pytest.raises(ValueError, match="frustum_level"):
+        CRNOccupancy(GRID, 6, 8, (8, 16), frustum_level=2)
+
+
+def test_model_trains_a_step():
+    cfg = compose(["experiment=smoke", "view_transform=crn_occupancy"])
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    assert isinstance(model.camera.view_transform, CRNOccupancy) and model.occupancy is None
+    losses = model.loss(make_batch(cfg, batch_size=2))
+    assert torch.isfinite(losses["loss"])
+    losses["loss"].backward()
+    w = model.camera.view_transform.occupancy_net.out.weight.grad
+    assert w is not None and torch.isfinite(w).all() and float(w.abs().sum()) > 0
