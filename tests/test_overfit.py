@@ -1,0 +1,47 @@
+"""The whole path learns: the ``small`` preset overfits a few synthetic frames and then detects their objects."""
+
+import pytest
+import torch
+
+from lxl.api import build_model, compose
+from lxl.data.pipeline import build_dataset, build_loader, ensure_dataset, feature_stats
+from lxl.engine import evaluate_predictions, predict_split
+
+
+@pytest.mark.slow
+def test_small_preset_overfits_a_few_frames(tmp_path):
+    torch.manual_seed(0)
+    cfg = compose([
+        "experiment=small", f"paths.data_dir={tmp_path}", "dataset.synth.frames=8", "dataset.synth.seed=1",
+        "dataset.val_split=train", "model.bev_flip_prob=0", "model.point_flip_prob=0",
+    ])
+    ensure_dataset(cfg, progress=False)
+    stats = feature_stats(cfg)
+    train = build_dataset(cfg, "train", True, stats)
+    loader = build_loader(cfg, train, batch_size=2, shuffle=True, generator=torch.Generator().manual_seed(0))
+    model = build_model(cfg).train()
+    opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=0.01)
+    first = last = None
+    step = 0
+    while step < 200:
+        for batch in loader:
+            loss = model.loss(batch)["loss"]
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            first = first if first is not None else loss.item()
+            last = loss.item()
+            step += 1
+    assert last < 0.05 * first
+    evalset = build_dataset(cfg, "train", False, stats)
+    preds = predict_split(model, build_loader(cfg, evalset, 2, False), evalset.reader, progress=False)
+    metrics = evaluate_predictions(preds, evalset.reader)
+    # With fewer than 40 valid GT objects the official R11 AP is capped (the devkit's low-GT-count quirk: the
+    # precision curve has only n_gt samples), so compare with the best score a perfect detector could get here.
+    # Chance is ~0 AP: random boxes essentially never reach IoU 0.5 / 0.25 with the right class.
+    region = metrics["entire_area"]
+    for cls in ("Car", "Pedestrian", "Cyclist"):
+        n_gt = metrics["meta"]["num_valid_gt"]["entire_area"][cls]
+        cap = 100.0 * len([i for i in range(0, 41, 4) if i < n_gt]) / 11
+        assert n_gt >= 5 and region[f"{cls}_bev"] >= 0.6 * cap, (cls, n_gt, cap, region)
