@@ -42,7 +42,6 @@ class Registry(Generic[T]):
         self.entry_point_group = entry_point_group
         self._validate = validate
         self._classes: dict[str, type[T]] = {}
-        self._entry_points_loaded = False
 
     def register(self, name: str) -> Callable[[type[T]], type[T]]:
         """Class decorator registering ``cls`` under ``name``."""
@@ -66,9 +65,10 @@ class Registry(Generic[T]):
         self._classes[name] = cls
 
     def _load_entry_points(self) -> None:
-        if self._entry_points_loaded or self.entry_point_group is None:
+        """Register the group's entry points not seen yet (rescanned on every miss, so a plugin package
+        installed while the process runs is found too)."""
+        if self.entry_point_group is None:
             return
-        self._entry_points_loaded = True
         for ep in entry_points(group=self.entry_point_group):
             if ep.name in self._classes:
                 continue

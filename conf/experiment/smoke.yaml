@@ -22,8 +22,6 @@ image:
   widen_factor: 0.125
   neck_channels: 16
   channels: 16
-view_transform:
-  num_convs: 2
 fusion:
   out_channels: 32
   num_convs: 1
