@@ -172,6 +172,10 @@ class Detector(nn.Module):
         bev = radar_bev if self.fusion is None else self.fusion(image_bev, radar_bev)
         return BEVFeatures(bev=bev, radar_bev=radar_bev, image_bev=image_bev, aux_losses=aux), gt
 
+    def forward(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """The training losses (so that ``DistributedDataParallel(model)(batch)`` syncs gradients)."""
+        return self.loss(batch)
+
     def loss(self, batch: Batch) -> dict[str, torch.Tensor]:
         """Named losses (head per task, auxiliary ones of the view transform) and their sum under ``loss``."""
         flip = None

@@ -37,3 +37,38 @@ def synth_tj4d(tmp_path_factory) -> Path:
     """A small synthetic dataset in the TJ4DRadSet layout (8 frames)."""
     return generate_dataset(tmp_path_factory.mktemp("synth_tj4d") / "tj4d",
                             SynthConfig(frames=8, seed=5, format="tj4d", image_size=(320, 240)), progress=False)
+
+
+@pytest.fixture(scope="session")
+def lxl_env(tmp_path_factory) -> dict:
+    """Environment for subprocess runs: a private feature-statistics cache, quiet MLflow."""
+    import os
+
+    env = dict(os.environ)
+    env["LXL_CACHE_DIR"] = str(tmp_path_factory.mktemp("lxl_cache"))
+    env["PYTHONWARNINGS"] = "ignore"
+    env["OMP_NUM_THREADS"] = env.get("OMP_NUM_THREADS", "1")
+    return env
+
+
+@pytest.fixture(scope="session")
+def smoke_data(tmp_path_factory, lxl_env) -> Path:
+    """``paths.data_dir`` holding the smoke preset's synthetic dataset and its cached statistics."""
+    import os
+
+    from lxl.api import compose
+    from lxl.data.pipeline import ensure_dataset, feature_stats
+
+    data = tmp_path_factory.mktemp("smoke_data")
+    old = os.environ.get("LXL_CACHE_DIR")
+    os.environ["LXL_CACHE_DIR"] = lxl_env["LXL_CACHE_DIR"]
+    try:
+        cfg = compose(["experiment=smoke", f"paths.data_dir={data}"])
+        ensure_dataset(cfg, progress=False)
+        feature_stats(cfg)
+    finally:
+        if old is None:
+            os.environ.pop("LXL_CACHE_DIR", None)
+        else:
+            os.environ["LXL_CACHE_DIR"] = old
+    return data

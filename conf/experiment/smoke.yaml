@@ -29,3 +29,14 @@ head:
   share_conv_channel: 16
   head_conv: 16
   min_radius: 1
+trainer:
+  epochs: 2
+  batch_size: 2
+  num_workers: 0
+  log_every: 1
+  checkpoint_every: 1
+  progress: false
+  visualise_frames: 1
+optim:
+  scheduler:
+    milestones: [1]

@@ -1,0 +1,105 @@
+"""``lxl-eval``: evaluate a checkpoint on a split with the official metrics.
+
+    lxl-eval checkpoint=outputs/run/checkpoints/best.pt [split=val] [dataset_root=/path/to/view_of_delft_PUBLIC]
+
+The model and data settings come from the resolved config stored in the checkpoint (``weights_only`` loading);
+prints the official table, writes the KITTI prediction files (one per frame) and ``final_metrics.json`` under
+``paths.output_dir``, and logs params, metrics and artifacts to MLflow.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from lxl import checkpoint as ckpt
+from lxl.api import config_dir
+from lxl.build import build_model
+from lxl.config import flatten, resolved_container
+from lxl.data.pipeline import build_dataset, feature_stats
+from lxl.data.torch_data import Collate
+from lxl.engine import evaluate_predictions, predict_split
+from lxl.eval import flatten as flatten_metrics
+from lxl.eval.report import format_table
+from lxl.train import PRECISIONS, git_commit, make_tracker, pick_device, run_dir_of, visualise, write_json_atomic
+
+log = logging.getLogger("lxl.evaluate")
+
+# Settings taken from the eval command line rather than from the checkpoint's config.
+EVAL_TRAINER_KEYS = ("device", "precision", "eval_batch_size", "num_workers", "distance_bins", "tag_key",
+                     "visualise_frames", "progress")
+
+
+def eval_config(cfg: DictConfig, stored: DictConfig) -> DictConfig:
+    """The checkpoint's config with this command's paths, tracking and evaluation settings."""
+    out = OmegaConf.create(OmegaConf.to_container(stored, resolve=True))
+    with open_dict(out):
+        out.paths = cfg.paths
+        out.tracking = cfg.tracking
+        for k in EVAL_TRAINER_KEYS:
+            out.trainer[k] = cfg.trainer[k]
+        out.dataset.val_split = cfg.split
+        if cfg.dataset_root:
+            out.dataset.root = str(cfg.dataset_root)
+            out.dataset.synth = None
+    return out
+
+
+def run(cfg: DictConfig) -> dict:
+    path = Path(cfg.checkpoint)
+    c = ckpt.load(path)
+    ecfg = eval_config(cfg, OmegaConf.create(c["config"]))
+    out_dir = run_dir_of(cfg)
+    device = pick_device(ecfg.trainer.device)
+    tracker = make_tracker(ecfg, True)
+    tracker.start(f"eval-{path.parent.parent.name}-{cfg.split}",
+                  tags={"kind": "eval", "checkpoint": str(path.resolve()), "split": cfg.split,
+                        "view_transform": ecfg.view_transform.name, "model": ecfg.model.name,
+                        "git_commit": git_commit(), "config_hash": c.get("config_hash", "")})
+    try:
+        tracker.log_params({**flatten(resolved_container(ecfg)), "view_transform": ecfg.view_transform.name,
+                            "checkpoint": str(path.resolve())})
+        model = build_model(ecfg).to(device)
+        model.load_state_dict(c["model"])
+        stats = feature_stats(ecfg)
+        ds = build_dataset(ecfg, cfg.split, False, stats)
+        from torch.utils.data import DataLoader
+
+        loader = DataLoader(ds, batch_size=int(ecfg.trainer.eval_batch_size), shuffle=False,
+                            num_workers=int(ecfg.trainer.num_workers),
+                            collate_fn=Collate(tuple(ecfg.dataset.classes), with_images=ds.reader.images))
+        preds = predict_split(model, loader, ds.reader, device, progress=bool(ecfg.trainer.progress),
+                              autocast_dtype=PRECISIONS[ecfg.trainer.precision])
+        tc = ecfg.trainer
+        metrics = evaluate_predictions(
+            preds, ds.reader, out_dir=out_dir / "predictions",
+            distance_bins=list(tc.distance_bins) if tc.distance_bins else None, tag_key=tc.tag_key or None)
+        print(format_table(metrics))
+        write_json_atomic({**metrics, "checkpoint": str(path.resolve()), "split": cfg.split},
+                          out_dir / "final_metrics.json")
+        tracker.log_metrics({f"final/{k}": v for k, v in flatten_metrics(metrics).items()})
+        tracker.log_artifact(out_dir / "final_metrics.json")
+        tracker.log_artifacts(out_dir / "predictions", "predictions")
+        if visualise(ds, preds, out_dir / "vis", int(tc.visualise_frames), ecfg):
+            tracker.log_artifacts(out_dir / "vis", "vis")
+        tracker.finish("FINISHED")
+        return metrics
+    except Exception as e:
+        tracker.finish("FAILED", error=e)
+        raise
+
+
+@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="eval")
+def _hydra_main(cfg: DictConfig):
+    return run(cfg)
+
+
+def main() -> None:
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Reports: tables regenerated from MLflow runs (``lxl-report``) and figures."""

@@ -1,0 +1,149 @@
+"""``lxl-sweep``: run one paper table (a file in ``sweeps/``) as a Hydra multirun.
+
+    lxl-sweep sweeps/ablation.yaml --preset small --seeds 1 --launcher joblib --output outputs/ablation
+
+The parent process generates the dataset and its feature statistics, creates the MLflow sqlite store, the
+experiment and one parent run *before* any job starts (parallel jobs never race to create them), then runs
+``lxl.train -m`` with the table's axes and seeds. Each job is tagged with the sweep, grouped under the parent
+run, skips itself when a FINISHED run with an identical configuration exists, and otherwise resumes from its own
+last checkpoint — so re-running an interrupted sweep finishes only what is missing. A failed job is recorded as
+FAILED and the others go on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+LAUNCHERS = {
+    "basic": [],
+    "joblib": ["hydra/launcher=joblib"],
+    "submitit_local": ["hydra/launcher=submitit_local"],
+    "submitit_slurm": ["hydra/launcher=submitit_slurm"],
+}
+
+
+class SweepFileError(ValueError):
+    pass
+
+
+def load_sweep(path: str | Path) -> DictConfig:
+    """Read and check a sweep file (clear errors naming the file and the missing field)."""
+    path = Path(path)
+    if not path.is_file():
+        raise SweepFileError(f"{path}: no such sweep file")
+    spec = OmegaConf.load(path)
+    for key in ("name", "mlflow_experiment", "presets", "axes", "seeds", "table"):
+        if key not in spec:
+            raise SweepFileError(f"{path}: field {key!r}: expected it in the sweep file")
+    for name, p in spec.presets.items():
+        if "experiment" not in p:
+            raise SweepFileError(f"{path}: presets.{name}.experiment: expected the base experiment's name")
+    if not spec.axes:
+        raise SweepFileError(f"{path}: axes: expected at least one axis (e.g. view_transform: [...])")
+    return spec
+
+
+def preset_of(spec: DictConfig, preset: str | None, path: Path) -> tuple[str, DictConfig]:
+    name = preset or spec.get("default_preset") or next(iter(spec.presets))
+    if name not in spec.presets:
+        raise SweepFileError(f"{path}: presets: no preset {name!r}; available: {', '.join(spec.presets)}")
+    return name, spec.presets[name]
+
+
+def sweep_overrides(spec: DictConfig, preset: DictConfig, seeds: list[int], output: Path, parent_run_id: str | None,
+                    stem: str, launcher: str, jobs: int, extra: list[str]) -> list[str]:
+    """The Hydra multirun command line of the sweep."""
+    ov = [f"experiment={preset.experiment}", *[str(o) for o in preset.get("overrides", [])]]
+    for axis, values in spec.axes.items():
+        ov.append(f"{axis}={','.join(str(v) for v in values)}")
+    ov.append(f"seed={','.join(str(s) for s in seeds)}")
+    ov += [f"paths.output_dir={output}", f"tracking.experiment={spec.mlflow_experiment}", f"tracking.sweep={stem}",
+           "resume=true"]
+    if parent_run_id:
+        ov.append(f"tracking.parent_run_id={parent_run_id}")
+    ov += LAUNCHERS[launcher]
+    if launcher == "joblib":
+        ov.append(f"hydra.launcher.n_jobs={jobs}")
+    return ov + list(extra)
+
+
+def prepare(first_overrides: list[str]):
+    """Compose the first job's config and make its dataset and statistics (once, in the parent)."""
+    from lxl.api import compose
+    from lxl.data.pipeline import ensure_dataset, feature_stats
+
+    cfg = compose([o for o in first_overrides if not o.startswith("hydra")])
+    ensure_dataset(cfg)
+    feature_stats(cfg, progress=True)
+    return cfg
+
+
+def first_combination(overrides: list[str]) -> list[str]:
+    """The overrides of the first job (the first value of every comma list)."""
+    out = []
+    for o in overrides:
+        key, _, val = o.partition("=")
+        if "," in val and not val.startswith("["):
+            val = val.split(",")[0]
+        out.append(f"{key}={val}")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="lxl-sweep", description=__doc__.split("\n")[0])
+    ap.add_argument("sweep", type=Path, help="a sweep file, e.g. sweeps/ablation.yaml")
+    ap.add_argument("--preset", default=None, help="a preset of the file (e.g. paper, small, smoke)")
+    ap.add_argument("--seeds", type=int, default=None, help="use the file's first N seeds")
+    ap.add_argument("--launcher", choices=sorted(LAUNCHERS), default="basic")
+    ap.add_argument("--jobs", type=int, default=2, help="parallel jobs of the joblib launcher")
+    ap.add_argument("--output", type=Path, default=None, help="root of everything written (default outputs/<name>)")
+    ap.add_argument("--dry-run", action="store_true", help="print the multirun command and exit")
+    ap.add_argument("overrides", nargs="*", help="extra Hydra overrides for every job")
+    args = ap.parse_args(argv)
+    try:
+        spec = load_sweep(args.sweep)
+        preset_name, preset = preset_of(spec, args.preset, args.sweep)
+    except SweepFileError as e:
+        print(f"lxl-sweep: error: {e}", file=sys.stderr)
+        return 2
+    seeds = [int(s) for s in spec.seeds][: args.seeds] if args.seeds else [int(s) for s in spec.seeds]
+    stem = args.sweep.stem
+    output = (args.output or Path("outputs") / f"{stem}_{preset_name}").resolve()
+    base = sweep_overrides(spec, preset, seeds, output, None, stem, args.launcher, args.jobs, args.overrides)
+    if args.dry_run:
+        print(" ".join([sys.executable, "-m", "lxl.train", "-m", *base]))
+        return 0
+    output.mkdir(parents=True, exist_ok=True)
+    cfg = prepare(first_combination(base))
+    from lxl.track.mlflow import create_parent_run, ensure_store, finish_run, runs_of_experiment
+
+    uri, art = cfg.tracking.uri, cfg.tracking.artifact_location
+    ensure_store(uri, spec.mlflow_experiment, art)
+    parent = create_parent_run(uri, spec.mlflow_experiment, art, f"{stem}:{preset_name}",
+                               {"sweep": stem, "preset": preset_name, "seeds": ",".join(map(str, seeds)),
+                                "axes": OmegaConf.to_yaml(spec.axes).strip()})
+    overrides = sweep_overrides(spec, preset, seeds, output, parent, stem, args.launcher, args.jobs, args.overrides)
+    n_jobs = len(seeds)
+    for values in spec.axes.values():
+        n_jobs *= len(values)
+    print(f"lxl-sweep: {stem} preset {preset_name}: {n_jobs} runs ({len(seeds)} seeds) -> {output}", flush=True)
+    t0 = time.time()
+    proc = subprocess.run([sys.executable, "-m", "lxl.train", "-m", *overrides])
+    runs = runs_of_experiment(uri, spec.mlflow_experiment, f"tags.sweep = '{stem}'")
+    status: dict[str, int] = {}
+    for r in runs:
+        status[r.info.status] = status.get(r.info.status, 0) + 1
+    finish_run(uri, parent, "FINISHED" if proc.returncode == 0 else "FAILED")
+    print(f"lxl-sweep: done in {time.time() - t0:.0f} s; runs by status: {status}; "
+          f"report: lxl-report {args.sweep} --output {output}", flush=True)
+    return proc.returncode
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

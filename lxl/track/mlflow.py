@@ -1,0 +1,185 @@
+"""MLflow tracking — the only module of lxl that imports mlflow.
+
+Everything goes through an explicit :class:`mlflow.tracking.MlflowClient` on an explicit sqlite store and an
+explicit artifact location (no global ``mlflow.start_run`` state, no silent ``./mlruns``). Metrics and params
+are logged in batches (one ``log_batch`` call costs about as much as one ``log_metric``).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import traceback
+from collections.abc import Mapping
+from pathlib import Path
+
+from mlflow.entities import Metric, Param, RunTag
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
+
+log = logging.getLogger(__name__)
+
+MAX_PARAM_LEN = 6000
+BATCH = 100  # mlflow's limit of params per log_batch call
+
+
+def ensure_store(uri: str, experiment: str, artifact_location: str) -> str:
+    """Create the sqlite DB (migrations run once) and the experiment if needed; returns the experiment id.
+
+    Call it in the parent process before parallel jobs start: two processes migrating one fresh DB at once can
+    break it (see ../shared/notes/STACK.md).
+    """
+    if uri.startswith("sqlite:///"):
+        Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is not None:
+        return exp.experiment_id
+    try:
+        return client.create_experiment(experiment, artifact_location=artifact_location)
+    except MlflowException:  # created concurrently by another process
+        return client.get_experiment_by_name(experiment).experiment_id
+
+
+class Tracker:
+    """One MLflow run.
+
+    Args:
+        uri: tracking URI (``sqlite:///...``). experiment: name. artifact_location: for a new experiment.
+    """
+
+    def __init__(self, uri: str, experiment: str, artifact_location: str) -> None:
+        self.uri = uri
+        self.client = MlflowClient(tracking_uri=uri)
+        self.experiment_id = ensure_store(uri, experiment, artifact_location)
+        self.run_id: str | None = None
+
+    # --- runs ---------------------------------------------------------------------------------------------
+    def start(self, run_name: str, tags: Mapping[str, str] | None = None, parent_run_id: str | None = None) -> str:
+        t = {"mlflow.runName": run_name, **{k: str(v) for k, v in (tags or {}).items()}}
+        if parent_run_id:
+            t["mlflow.parentRunId"] = parent_run_id
+        run = self.client.create_run(self.experiment_id, tags=t, run_name=run_name)
+        self.run_id = run.info.run_id
+        return self.run_id
+
+    def attach(self, run_id: str) -> None:
+        """Continue logging into an existing run (resumed training)."""
+        self.run_id = run_id
+        self.client.update_run(run_id, status="RUNNING")
+
+    def finish(self, status: str = "FINISHED", error: BaseException | None = None) -> None:
+        if self.run_id is None:
+            return
+        if error is not None:
+            text = "".join(traceback.format_exception(type(error), error, error.__traceback__))
+            self.set_tags({"error": f"{type(error).__name__}: {error}"[:5000], "error_traceback": text[-5000:]})
+        self.client.set_terminated(self.run_id, status=status)
+
+    # --- logging --------------------------------------------------------------------------------------------
+    def log_params(self, params: Mapping[str, object]) -> None:
+        items = [Param(k[:250], str(v)[:MAX_PARAM_LEN]) for k, v in params.items()]
+        for i in range(0, len(items), BATCH):
+            self.client.log_batch(self.run_id, params=items[i:i + BATCH])
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int = 0) -> None:
+        ts = int(time.time() * 1000)
+        items = [Metric(k, float(v), ts, int(step)) for k, v in metrics.items() if v is not None and v == v]
+        for i in range(0, len(items), 1000):
+            self.client.log_batch(self.run_id, metrics=items[i:i + 1000])
+
+    def set_tags(self, tags: Mapping[str, object]) -> None:
+        items = [RunTag(k, str(v)[:5000]) for k, v in tags.items()]
+        for i in range(0, len(items), BATCH):
+            self.client.log_batch(self.run_id, tags=items[i:i + BATCH])
+
+    def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
+        self.client.log_artifact(self.run_id, str(path), artifact_path)
+
+    def log_artifacts(self, folder: str | Path, artifact_path: str | None = None) -> None:
+        self.client.log_artifacts(self.run_id, str(folder), artifact_path)
+
+    # --- queries ----------------------------------------------------------------------------------------------
+    def find_finished(self, config_hash: str) -> str | None:
+        """The id of a FINISHED run of this experiment with this config hash, if any."""
+        runs = self.client.search_runs(
+            [self.experiment_id],
+            filter_string=f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'", max_results=1)
+        return runs[0].info.run_id if runs else None
+
+    def find_unfinished(self, config_hash: str) -> str | None:
+        """The most recent non-FINISHED run with this config hash (to continue it when resuming)."""
+        runs = self.client.search_runs(
+            [self.experiment_id], filter_string=f"tags.config_hash = '{config_hash}'",
+            order_by=["attributes.start_time DESC"], max_results=5)
+        for r in runs:
+            if r.info.status != "FINISHED":
+                return r.info.run_id
+        return None
+
+
+class NullTracker:
+    """The same interface, logging nothing (tracking disabled, or a non-zero DDP rank)."""
+
+    run_id = None
+
+    def start(self, *a, **k):
+        return None
+
+    def attach(self, *a, **k):
+        return None
+
+    def finish(self, *a, **k):
+        return None
+
+    def log_params(self, *a, **k):
+        return None
+
+    def log_metrics(self, *a, **k):
+        return None
+
+    def set_tags(self, *a, **k):
+        return None
+
+    def log_artifact(self, *a, **k):
+        return None
+
+    def log_artifacts(self, *a, **k):
+        return None
+
+    def find_finished(self, *a, **k):
+        return None
+
+    def find_unfinished(self, *a, **k):
+        return None
+
+
+def runs_of_experiment(uri: str, experiment: str, filter_string: str = "") -> list:
+    """All runs (mlflow ``Run`` objects) of an experiment, for reports."""
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return []
+    out, token = [], None
+    while True:
+        page = client.search_runs([exp.experiment_id], filter_string=filter_string, max_results=1000,
+                                  page_token=token)
+        out.extend(page)
+        token = page.token
+        if not token:
+            return out
+
+
+def create_parent_run(uri: str, experiment: str, artifact_location: str, name: str, tags: Mapping[str, str]) -> str:
+    """A parent run for a sweep (reused if an unfinished one with the same sweep tag exists)."""
+    t = Tracker(uri, experiment, artifact_location)
+    runs = t.client.search_runs([t.experiment_id], filter_string=f"tags.sweep_parent = '{name}'",
+                                order_by=["attributes.start_time DESC"], max_results=1)
+    if runs:
+        t.attach(runs[0].info.run_id)
+        return runs[0].info.run_id
+    return t.start(name, tags={"sweep_parent": name, **tags})
+
+
+def finish_run(uri: str, run_id: str, status: str = "FINISHED") -> None:
+    MlflowClient(tracking_uri=uri).set_terminated(run_id, status=status)

@@ -1,0 +1,538 @@
+"""``lxl-train``: the Hydra training app (``conf/train.yaml``).
+
+    lxl-train experiment=small view_transform=sampling
+    lxl-train -m experiment=small view_transform=sampling,lxl_occupancy seed=0,1 hydra/launcher=joblib
+    torchrun --standalone --nproc_per_node=2 -m lxl.train experiment=small paths.output_dir=outputs/ddp
+
+Every run writes under one root (``paths.output_dir``; a multirun job under ``<root>/<job number>``): Hydra's
+config, the log, ``checkpoints/{last,best}.pt`` (atomic; weights-only loadable), ``predictions/`` (KITTI files of
+the best checkpoint), ``vis/`` and ``final_metrics.json``; the MLflow sqlite store and artifacts live at the
+root. ``resume=true`` continues exactly from the latest checkpoint. A run that raises is recorded as FAILED in
+MLflow; inside a multirun the other jobs go on.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import math
+import os
+import subprocess
+import tempfile
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import hydra
+import torch
+import torch.distributed as torch_dist
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader, Sampler
+from tqdm import tqdm
+
+from lxl import checkpoint as ckpt
+from lxl.api import config_dir
+from lxl.build import build_model
+from lxl.config import config_hash, flatten, resolved_container
+from lxl.data.pipeline import build_dataset, ensure_dataset, feature_stats
+from lxl.data.torch_data import Collate
+from lxl.engine import evaluate_predictions, predict_split
+from lxl.eval import flatten as flatten_metrics
+
+log = logging.getLogger("lxl.train")
+
+PRECISIONS = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+# ----------------------------------------------------------------------------------------------- helpers ---
+
+
+@dataclass
+class DistInfo:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(device_kind: str) -> DistInfo:
+    """torchrun environment -> process group (gloo on CPU, NCCL on GPU)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return DistInfo()
+    if not torch_dist.is_initialized():
+        torch_dist.init_process_group("nccl" if device_kind == "cuda" else "gloo")
+    return DistInfo(rank=torch_dist.get_rank(), world=world, local_rank=int(os.environ.get("LOCAL_RANK", "0")))
+
+
+def barrier(d: DistInfo) -> None:
+    if d.world > 1:
+        torch_dist.barrier()
+
+
+class EpochSampler(Sampler[int]):
+    """Deterministic epoch order (a permutation seeded by ``(seed, epoch)``), sharded over ranks like
+    ``DistributedSampler`` (padded by wrapping around), starting at batch ``start_batch`` of this rank (resume)."""
+
+    def __init__(self, n: int, seed: int, epoch: int, shuffle: bool, rank: int = 0, world: int = 1,
+                 batch_size: int = 1, start_batch: int = 0) -> None:
+        self.n, self.seed, self.epoch, self.shuffle = n, seed, epoch, shuffle
+        self.rank, self.world, self.batch_size, self.start_batch = rank, world, batch_size, start_batch
+
+    def indices(self) -> list[int]:
+        if self.shuffle:
+            g = torch.Generator().manual_seed(self.seed * 100003 + self.epoch)
+            order = torch.randperm(self.n, generator=g).tolist()
+        else:
+            order = list(range(self.n))
+        total = math.ceil(self.n / self.world) * self.world
+        order += order[: total - len(order)]
+        mine = order[self.rank:total:self.world]
+        return mine[self.start_batch * self.batch_size:]
+
+    def __iter__(self):
+        return iter(self.indices())
+
+    def __len__(self) -> int:
+        return len(self.indices())
+
+
+class CyclicBeta1:
+    """mmcv's cyclic momentum for Adam-type optimisers: beta1 follows a cosine from its base value to
+    ``base * target_ratio[0]`` over the first ``step_ratio_up`` of the iterations and back to
+    ``base * target_ratio[1]``. Stateless in the step, so resuming needs no extra state."""
+
+    def __init__(self, optimizer, total_steps: int, target_ratio=(0.85 / 0.95, 1.0), step_ratio_up=0.4) -> None:
+        self.opt = optimizer
+        self.base = [g["betas"][0] for g in optimizer.param_groups]
+        self.total = max(int(total_steps), 1)
+        self.ratio = tuple(float(r) for r in target_ratio)
+        self.up = float(step_ratio_up)
+
+    def factor(self, step: int) -> float:
+        up_steps = max(int(self.up * self.total), 1)
+        if step < up_steps:
+            a, b, t = 1.0, self.ratio[0], step / up_steps
+        else:
+            a, b, t = self.ratio[0], self.ratio[1], min((step - up_steps) / max(self.total - up_steps, 1), 1.0)
+        return b + (a - b) * (1 + math.cos(math.pi * t)) / 2  # cosine annealing from a to b
+
+    def apply(self, step: int) -> None:
+        f = self.factor(step)
+        for g, base in zip(self.opt.param_groups, self.base):
+            g["betas"] = (base * f, g["betas"][1])
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=5)
+        return out.stdout.strip() if out.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def write_json_atomic(obj: dict, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=2, sort_keys=True, default=lambda v: None if v != v else str(v))
+    os.replace(tmp, path)
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def hydra_choices() -> dict[str, str]:
+    try:
+        return {k: str(v) for k, v in HydraConfig.get().runtime.choices.items() if not k.startswith("hydra/")}
+    except ValueError:  # not under a Hydra app (tests composing by hand)
+        return {}
+
+
+def is_multirun() -> bool:
+    try:
+        return HydraConfig.get().mode == RunMode.MULTIRUN
+    except ValueError:
+        return False
+
+
+def run_dir_of(cfg: DictConfig) -> Path:
+    try:
+        return Path(HydraConfig.get().runtime.output_dir)
+    except ValueError:
+        return Path(cfg.paths.output_dir)
+
+
+def make_tracker(cfg: DictConfig, main: bool):
+    from lxl.track.mlflow import NullTracker, Tracker
+
+    if not main or not cfg.tracking.enabled:
+        return NullTracker()
+    return Tracker(cfg.tracking.uri, cfg.tracking.experiment, cfg.tracking.artifact_location)
+
+
+def default_run_name(cfg: DictConfig) -> str:
+    ch = hydra_choices()
+    return cfg.run_name or f"{ch.get('experiment', cfg.model.name)}-{cfg.view_transform.name}-s{cfg.seed}"
+
+
+# ------------------------------------------------------------------------------------------------ trainer ---
+
+
+@dataclass
+class TrainState:
+    epoch: int = 0  # epochs completed
+    step_in_epoch: int = 0  # optimiser steps done in the current epoch
+    global_step: int = 0
+    best_metric: float = -1.0
+    best_epoch: int = -1
+    mlflow_run_id: str = ""
+    history: list = field(default_factory=list)  # per-epoch summaries
+
+
+class Trainer:
+    """Trains one configuration, validating with the official metrics and keeping the best checkpoint."""
+
+    def __init__(self, cfg: DictConfig, run_dir: Path, tracker, dist: DistInfo) -> None:
+        self.cfg, self.run_dir, self.tracker, self.dist = cfg, run_dir, tracker, dist
+        self.tc = cfg.trainer
+        self.device = pick_device(self.tc.device)
+        if self.device.type == "cuda" and dist.world > 1:
+            torch.cuda.set_device(dist.local_rank)
+            self.device = torch.device("cuda", dist.local_rank)
+        self.autocast = PRECISIONS[self.tc.precision]
+        self.hash = config_hash(cfg)
+        self.ckpt_dir = run_dir / ckpt.CHECKPOINT_DIR
+        self.progress = bool(self.tc.progress) and dist.main
+
+    # --- setup ----------------------------------------------------------------------------------------------
+    def setup(self) -> None:
+        cfg = self.cfg
+        torch.manual_seed(int(cfg.seed) + self.dist.rank)
+        if self.dist.main:
+            ensure_dataset(cfg, progress=self.progress)
+            feature_stats(cfg, progress=self.progress)
+        barrier(self.dist)
+        self.stats = feature_stats(cfg)
+        self.train_set = build_dataset(cfg, cfg.dataset.train_split, True, self.stats, seed=int(cfg.seed))
+        self.val_set = build_dataset(cfg, cfg.dataset.val_split, False, self.stats)
+        if self.tc.limit_val_frames:
+            reader = copy.copy(self.val_set.reader)
+            reader.frame_ids = reader.frame_ids[: int(self.tc.limit_val_frames)]
+            self.val_set.reader = reader
+        self.collate = Collate(tuple(cfg.dataset.classes), with_images=self.train_set.reader.images)
+        self.model = build_model(cfg).to(self.device)
+        self.net = self.model
+        if self.dist.world > 1:
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.net = DistributedDataParallel(self.model, device_ids=ids)
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        self.opt = instantiate(cfg.optim.optimizer)(params)
+        self.sched = instantiate(cfg.optim.scheduler)(self.opt)
+        per_rank = math.ceil(len(self.train_set) / self.dist.world)
+        self.steps_per_epoch = math.ceil(per_rank / int(self.tc.batch_size))
+        total = self.steps_per_epoch * int(self.tc.epochs)
+        if self.tc.max_steps:
+            total = min(total, int(self.tc.max_steps))
+        self.total_steps = total
+        mc = cfg.optim.get("momentum_cycle")
+        self.momentum = (CyclicBeta1(self.opt, total, tuple(mc.target_ratio), float(mc.step_ratio_up))
+                         if mc is not None and mc.enabled else None)
+        self.scaler = torch.amp.GradScaler("cuda") if (self.autocast == torch.float16 and
+                                                       self.device.type == "cuda") else None
+        self.state = TrainState()
+
+    # --- checkpoints ------------------------------------------------------------------------------------------
+    def checkpoint(self) -> dict:
+        s = self.state
+        return {
+            "model": self.model.state_dict(), "optimizer": self.opt.state_dict(), "scheduler": self.sched.state_dict(),
+            "rng": ckpt.rng_state(), "epoch": s.epoch, "step_in_epoch": s.step_in_epoch,
+            "global_step": s.global_step, "best_metric": s.best_metric, "best_epoch": s.best_epoch,
+            "mlflow_run_id": self.tracker.run_id or "", "history": json.dumps(s.history), "config_hash": self.hash,
+            "config": OmegaConf.to_yaml(OmegaConf.create(resolved_container(self.cfg))),
+        }
+
+    def save(self, name: str = ckpt.LAST) -> None:
+        if self.dist.main:
+            ckpt.save_atomic(self.checkpoint(), self.ckpt_dir / name)
+
+    def restore(self, path: Path) -> None:
+        c = ckpt.load(path, map_location=self.device)
+        if c.get("config_hash") != self.hash:
+            raise ValueError(
+                f"{path}: written by a different configuration (config hash {c.get('config_hash')}, this run "
+                f"{self.hash}); resume with the same overrides or choose another paths.output_dir")
+        self.model.load_state_dict(c["model"])
+        self.opt.load_state_dict(c["optimizer"])
+        self.sched.load_state_dict(c["scheduler"])
+        ckpt.set_rng_state(c["rng"])
+        self.state = TrainState(epoch=c["epoch"], step_in_epoch=c["step_in_epoch"], global_step=c["global_step"],
+                                best_metric=c["best_metric"], best_epoch=c["best_epoch"],
+                                mlflow_run_id=c["mlflow_run_id"], history=json.loads(c["history"]))
+        log.info("resumed from %s at epoch %d, step %d", path, self.state.epoch, self.state.global_step)
+
+    # --- loops ----------------------------------------------------------------------------------------------------
+    def train_loader(self, epoch: int, start_batch: int) -> DataLoader:
+        self.train_set.set_epoch(epoch)
+        bs = int(self.tc.batch_size)
+        sampler = EpochSampler(len(self.train_set), int(self.cfg.seed), epoch, True, self.dist.rank, self.dist.world,
+                               bs, start_batch)
+        g = torch.Generator().manual_seed(int(self.cfg.seed) * 7919 + epoch)  # worker seeds, not the global RNG
+        return DataLoader(self.train_set, batch_size=bs, sampler=sampler, num_workers=int(self.tc.num_workers),
+                          collate_fn=self.collate, generator=g, persistent_workers=False)
+
+    def val_loader(self) -> DataLoader:
+        return DataLoader(self.val_set, batch_size=int(self.tc.eval_batch_size), shuffle=False,
+                          num_workers=int(self.tc.num_workers), collate_fn=self.collate)
+
+    def train_epoch(self, epoch: int) -> dict[str, float]:
+        s = self.state
+        self.model.train()
+        sums: dict[str, float] = defaultdict(float)
+        n = 0
+        loader = self.train_loader(epoch, s.step_in_epoch)
+        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{self.tc.epochs}", unit="it", disable=not self.progress,
+                   initial=s.step_in_epoch, total=self.steps_per_epoch, leave=False)
+        t0 = time.perf_counter()
+        for batch in bar:
+            if self.momentum is not None:
+                self.momentum.apply(s.global_step)
+            batch = batch.to(self.device)
+            with torch.autocast(self.device.type, dtype=self.autocast, enabled=self.autocast is not None):
+                losses = self.net(batch)
+            loss = losses["loss"]
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"non-finite loss {loss.item()} at step {s.global_step}: "
+                                         f"{ {k: float(v) for k, v in losses.items()} }")
+            self.opt.zero_grad(set_to_none=True)
+            if self.scaler is not None:
+                self.scaler.scale(loss).backward()
+                self.scaler.unscale_(self.opt)
+            else:
+                loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), float(self.tc.grad_clip))
+            if self.scaler is not None:
+                self.scaler.step(self.opt)
+                self.scaler.update()
+            else:
+                self.opt.step()
+            s.global_step += 1
+            s.step_in_epoch += 1
+            vals = {k: float(v.detach()) for k, v in losses.items()}
+            for k, v in vals.items():
+                sums[k] += v
+            n += 1
+            rate = n / max(time.perf_counter() - t0, 1e-9)
+            bar.set_postfix(loss=f"{vals['loss']:.3f}", it_s=f"{rate:.2f}")
+            if s.global_step % int(self.tc.log_every) == 0:
+                self.tracker.log_metrics({**{f"train/{k}": v for k, v in vals.items()},
+                                          "train/lr": self.opt.param_groups[0]["lr"]}, step=s.global_step)
+            if self.tc.checkpoint_every and s.global_step % int(self.tc.checkpoint_every) == 0:
+                self.save()
+            if self.tc.max_steps and s.global_step >= int(self.tc.max_steps):
+                break
+        bar.close()
+        return {k: v / max(n, 1) for k, v in sums.items()}
+
+    def validate(self, breakdowns: bool = False, out_dir: Path | None = None):
+        """Official metrics on the validation split (rank 0); returns (metrics, predictions)."""
+        preds = predict_split(self.model, self.val_loader(), self.val_set.reader, self.device,
+                              progress=self.progress, autocast_dtype=self.autocast)
+        kw = {}
+        if breakdowns:
+            kw = {"distance_bins": list(self.tc.distance_bins) if self.tc.distance_bins else None,
+                  "tag_key": self.tc.tag_key or None}
+        metrics = evaluate_predictions(preds, self.val_set.reader, out_dir=out_dir, **kw)
+        return metrics, preds
+
+    def fit(self) -> dict:
+        cfg = self.cfg
+        resume_from = latest_for(cfg, self.run_dir) if cfg.resume else None
+        if resume_from is not None and ckpt.load(resume_from).get("config_hash") != self.hash and is_multirun():
+            # a sweep job whose folder holds another configuration's checkpoint (e.g. the sweep file changed)
+            log.warning("%s was written by another configuration; starting this job from scratch", resume_from)
+            resume_from = None
+        self.start_tracking(resume_from)
+        self.setup()
+        if resume_from is not None:
+            self.restore(resume_from)
+        self.tracker.log_params(parameter_counts(self.model))
+        s = self.state
+        epochs = int(self.tc.epochs)
+        done = bool(self.tc.max_steps) and s.global_step >= int(self.tc.max_steps)
+        while s.epoch < epochs and not done:
+            epoch = s.epoch
+            t0 = time.perf_counter()
+            losses = self.train_epoch(epoch)
+            done = bool(self.tc.max_steps) and s.global_step >= int(self.tc.max_steps)
+            self.sched.step()
+            s.epoch, s.step_in_epoch = epoch + 1, 0
+            summary = {"epoch": s.epoch, "step": s.global_step, "time_s": round(time.perf_counter() - t0, 1),
+                       **{f"loss/{k}": round(v, 4) for k, v in losses.items()}}
+            last_epoch = s.epoch == epochs or done
+            val_every = int(self.tc.val_every)
+            if self.dist.main and ((val_every and s.epoch % val_every == 0) or last_epoch):
+                metrics, _ = self.validate()
+                score = float(metrics["entire_area"]["mAP_3d"])
+                summary.update({"EAA_mAP_3d": round(score, 2), "RoI_mAP_3d": round(metrics["roi"]["mAP_3d"], 2)}
+                               if "roi" in metrics else {"mAP_3d": round(score, 2)})
+                self.tracker.log_metrics({f"val/{k}": v for k, v in flatten_metrics(metrics).items()}, step=s.epoch)
+                if score > s.best_metric:
+                    s.best_metric, s.best_epoch = score, s.epoch
+                    self.save(ckpt.BEST)
+            self.tracker.log_metrics({f"epoch/{k}": v for k, v in losses.items()}, step=s.epoch)
+            s.history.append(summary)
+            self.save()
+            barrier(self.dist)
+            if self.dist.main:
+                log.info("epoch %s", " ".join(f"{k}={v}" for k, v in summary.items()))
+        return self.finish(losses=s.history[-1] if s.history else {})
+
+    def start_tracking(self, resume_from: Path | None) -> None:
+        """Open the MLflow run (before anything can fail, so that a failure is recorded): the run of the
+        checkpoint being resumed, else a new one with the config as params and the tags."""
+        cfg = self.cfg
+        if resume_from is not None:
+            run_id = ckpt.load(resume_from).get("mlflow_run_id")
+            if run_id:
+                self.tracker.attach(run_id)
+                return
+        tags = {"config_hash": self.hash, "kind": "train", "view_transform": cfg.view_transform.name,
+                "model": cfg.model.name, "seed": cfg.seed, "git_commit": git_commit(),
+                "mlflow.source.git.commit": git_commit(), "dataset": cfg.dataset.kind,
+                "synthetic": cfg.dataset.get("synth") is not None, "run_dir": str(self.run_dir)}
+        ch = hydra_choices()
+        tags["preset"] = ch.get("experiment", "none")
+        if cfg.tracking.sweep:
+            tags["sweep"] = cfg.tracking.sweep
+        self.tracker.start(default_run_name(cfg), tags=tags, parent_run_id=cfg.tracking.parent_run_id)
+        params = {k: v for k, v in flatten(resolved_container(cfg)).items()}
+        params.update({f"choice/{k}": v for k, v in ch.items()})
+        params["view_transform"] = cfg.view_transform.name
+        self.tracker.log_params(params)
+        if self.dist.main:
+            (self.run_dir).mkdir(parents=True, exist_ok=True)
+            (self.run_dir / "config_resolved.yaml").write_text(
+                OmegaConf.to_yaml(OmegaConf.create(resolved_container(cfg))))
+            self.tracker.log_artifact(self.run_dir / "config_resolved.yaml")
+
+    def finish(self, losses: dict) -> dict:
+        """Final evaluation of the best checkpoint with breakdowns, artifacts and ``final_metrics.json``."""
+        s = self.state
+        if not self.dist.main:
+            return {}
+        best = self.ckpt_dir / ckpt.BEST
+        if best.exists():
+            self.model.load_state_dict(ckpt.load(best, map_location=self.device)["model"])
+        pred_dir = self.run_dir / "predictions"
+        metrics, preds = self.validate(breakdowns=True, out_dir=pred_dir)
+        final = {**metrics, "losses": {k: v for k, v in losses.items() if k.startswith("loss/")},
+                 "best_epoch": s.best_epoch, "epochs": s.epoch, "steps": s.global_step, "config_hash": self.hash}
+        write_json_atomic(final, self.run_dir / "final_metrics.json")
+        self.tracker.log_metrics({f"final/{k}": v for k, v in flatten_metrics(metrics).items()}, step=s.epoch)
+        self.tracker.log_artifact(self.run_dir / "final_metrics.json")
+        if best.exists():
+            self.tracker.log_artifact(best, "checkpoints")
+        self.tracker.log_artifacts(pred_dir, "predictions")
+        vis_dir = self.run_dir / "vis"
+        paths = visualise(self.val_set, preds, vis_dir, int(self.tc.visualise_frames), self.cfg)
+        if paths:
+            self.tracker.log_artifacts(vis_dir, "vis")
+        log.info("final %s", " ".join(f"{r}/mAP_3d={metrics[r]['mAP_3d']:.2f}" for r in metrics if r != "meta"))
+        return final
+
+
+def visualise(dataset, preds, out_dir: Path, n: int, cfg: DictConfig) -> list[Path]:
+    """The image with projected GT and predicted boxes and the BEV with radar points, GT and predictions."""
+    if n <= 0:
+        return []
+    from lxl.build import build_grid
+    from lxl.report.vis import draw_bev, draw_image
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    reader = dataset.reader
+    for fid in reader.frame_ids[:n]:
+        raw = reader.load(fid)
+        p = preds.get(fid)
+        boxes = p.boxes if p is not None else None
+        scores = p.scores if p is not None else None
+        if raw.image is not None:
+            paths.append(draw_image(raw, boxes, scores, out_dir / f"{fid}_image.png"))
+        paths.append(draw_bev(raw, boxes, scores, build_grid(cfg), out_dir / f"{fid}_bev.png"))
+    return paths
+
+
+def parameter_counts(model: torch.nn.Module) -> dict[str, int]:
+    out = {"params/total": sum(p.numel() for p in model.parameters()),
+           "params/trainable": sum(p.numel() for p in model.parameters() if p.requires_grad)}
+    for name, child in model.named_children():
+        out[f"params/{name}"] = sum(p.numel() for p in child.parameters())
+    return out
+
+
+def latest_for(cfg: DictConfig, run_dir: Path) -> Path | None:
+    """The checkpoint to resume: this job's own under a multirun, else the latest under paths.output_dir."""
+    return ckpt.latest_checkpoint(run_dir if is_multirun() else Path(cfg.paths.output_dir))
+
+
+# ---------------------------------------------------------------------------------------------------- app ---
+
+
+def run(cfg: DictConfig) -> dict | None:
+    """Train one configuration (the body of the Hydra task)."""
+    device = pick_device(cfg.trainer.device)
+    dist = init_distributed(device.type)
+    run_dir = run_dir_of(cfg)
+    tracker = make_tracker(cfg, dist.main)
+    multirun = is_multirun()
+    try:
+        h = config_hash(cfg)
+        if dist.main and cfg.tracking.skip_finished:
+            done = tracker.find_finished(h)
+            if done is not None:
+                log.info("skipping: run %s already FINISHED with this configuration (hash %s)", done, h)
+                return {"skipped": done}
+        trainer = Trainer(cfg, run_dir, tracker, dist)
+        final = trainer.fit()
+        tracker.finish("FINISHED")
+        return final
+    except Exception as e:
+        log.exception("run failed: %s", e)
+        tracker.finish("FAILED", error=e)
+        if dist.main:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            (run_dir / "error.txt").write_text(f"{type(e).__name__}: {e}\n")
+        if multirun:  # the rest of the sweep goes on
+            return {"failed": f"{type(e).__name__}: {e}"}
+        raise
+    finally:
+        if dist.world > 1 and torch_dist.is_initialized():
+            torch_dist.destroy_process_group()
+
+
+@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="train")
+def _hydra_main(cfg: DictConfig):
+    return run(cfg)
+
+
+def main() -> None:
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,57 @@
+# LXL paper, Table "Ablation studies on image feature lifting and radar assistance" (VoD validation set).
+name: ablation
+title: Ablation studies on image feature lifting and radar assistance
+dataset_note: VoD validation set in the paper; here the dataset the preset uses (synthetic VoD layout by default)
+mlflow_experiment: ablation
+default_preset: paper
+presets:
+  paper:                      # the paper's schedule and model on the configured dataset
+    experiment: lxl_vod
+    overrides: []
+  small:                      # CPU: the README's main job (fits ~25 min on 2 cores with 6 plugins x 1 seed)
+    experiment: small
+    overrides:
+      - trainer.epochs=4
+      - trainer.batch_size=2
+      - trainer.num_workers=0
+      - trainer.val_every=0
+      - trainer.checkpoint_every=50
+      - trainer.progress=false
+      - optim.optimizer.lr=2e-3
+      - optim.scheduler.milestones=[3]
+  smoke:                      # tests
+    experiment: smoke
+    overrides:
+      - trainer.epochs=1
+      - trainer.max_steps=2
+      - trainer.visualise_frames=0
+axes:
+  view_transform: [lss_splat, sampling, depth_supervised, crn_occupancy, lxl_occupancy, depth_sampling]
+seeds: [0, 1, 2]
+table:
+  row_key: view_transform
+  row_header: [Image Feature Lifting Method, Radar Assistance]
+  regions:
+    entire_area: AP in the Entire Annotated Area (%)
+    roi: AP in the Region of Interest (%)
+  metrics: [Car_3d, Pedestrian_3d, Cyclist_3d, mAP_3d]
+  metric_names: [Car, Pedestrian, Cyclist, mAP]
+  rows:
+    - key: lss_splat
+      labels: [Splatting, None]
+      paper: {entire_area: [38.05, 45.01, 68.12, 50.39], roi: [70.73, 54.92, 87.28, 70.98]}
+    - key: sampling
+      labels: [Sampling, None]
+      paper: {entire_area: [42.63, 45.74, 74.30, 54.22], roi: [71.66, 52.05, 87.09, 70.27]}
+    - key: depth_supervised
+      labels: [Sampling, Depth Supervise]
+      paper: {entire_area: [41.79, 48.71, 74.65, 55.05], roi: [71.05, 53.93, 88.18, 71.05]}
+    - key: crn_occupancy
+      labels: [Sampling, 3D Occupancy Grids (CRN)]
+      paper: {entire_area: [42.01, 45.86, 76.07, 54.65], roi: [71.00, 50.70, 87.52, 69.74]}
+    - key: lxl_occupancy
+      labels: [Sampling, 3D Occupancy Grids (Ours)]
+      paper: {entire_area: [42.33, 49.48, 77.12, 56.31], roi: [72.18, 58.30, 88.31, 72.93]}
+    - key: depth_sampling
+      labels: [Depth-based sampling, None]   # not a row of the paper's table (its F' branch alone)
+      paper: null

@@ -1,0 +1,74 @@
+"""The main pipeline at the smoke preset: sweep file -> Hydra multirun (joblib) -> MLflow -> report; re-running
+skips what finished."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lxl.sweep import load_sweep
+from lxl.sweep import main as sweep_main
+from lxl.track.mlflow import runs_of_experiment
+
+ROOT = Path(__file__).resolve().parents[2]
+PY = sys.executable
+
+
+@pytest.mark.parametrize("name", ["ablation", "vod_main", "tj4d_main"])
+def test_sweep_files_are_complete(name):
+    spec = load_sweep(ROOT / "sweeps" / f"{name}.yaml")
+    assert {"paper", "small", "smoke"} <= set(spec.presets)
+    rows = [r.key for r in spec.table.rows]
+    axis_values = list(spec.axes[spec.table.row_key])
+    assert rows == axis_values  # one table row per value of the row axis
+    for r in spec.table.rows:
+        if r.paper:
+            for region in spec.table.regions:
+                assert len(r.paper[region]) == len(spec.table.metrics)
+
+
+def test_dry_run_prints_the_multirun(capsys):
+    assert sweep_main([str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "small", "--seeds", "2",
+                       "--launcher", "joblib", "--output", "/tmp/x", "--dry-run"]) == 0
+    cmd = capsys.readouterr().out
+    assert "-m lxl.train -m experiment=small" in cmd
+    assert "view_transform=lss_splat,sampling,depth_supervised,crn_occupancy,lxl_occupancy,depth_sampling" in cmd
+    assert "seed=0,1 " in cmd and "hydra/launcher=joblib" in cmd and "tracking.sweep=ablation" in cmd
+
+
+def test_bad_sweep_file(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nmlflow_experiment: x\npresets: {p: {experiment: smoke}}\nseeds: [0]\ntable: {}\n")
+    assert sweep_main([str(bad)]) == 2
+    assert "field 'axes': expected it in the sweep file" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
+    out = tmp_path / "ablation"
+    cmd = [PY, "-m", "lxl.sweep", str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "smoke", "--seeds", "1",
+           "--launcher", "joblib", "--jobs", "2", "--output", str(out), f"paths.data_dir={smoke_data}"]
+    p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    uri = f"sqlite:///{out}/mlflow.db"
+    runs = runs_of_experiment(uri, "ablation")
+    children = [r for r in runs if "sweep_parent" not in r.data.tags]
+    parents = [r for r in runs if "sweep_parent" in r.data.tags]
+    assert len(parents) == 1 and parents[0].info.status == "FINISHED"
+    assert sorted(r.data.params["view_transform"] for r in children) == sorted(
+        ["lss_splat", "sampling", "depth_supervised", "crn_occupancy", "lxl_occupancy", "depth_sampling"])
+    assert all(r.info.status == "FINISHED" for r in children)
+    assert all(r.data.tags["mlflow.parentRunId"] == parents[0].info.run_id for r in children)
+    report = tmp_path / "report.md"
+    p = subprocess.run([PY, "-m", "lxl.report.cli", str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "smoke",
+                        "--output", str(out), "--report", str(report)], env=lxl_env, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    text = report.read_text()
+    assert "Rows without a finished run" not in text and "runs per row: `lss_splat` 1" in text
+    assert (tmp_path / "report.png").exists()
+    # re-running the sweep skips every finished run
+    p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)
+    assert p.returncode == 0
+    assert len([r for r in runs_of_experiment(uri, "ablation") if "sweep_parent" not in r.data.tags]) == 6
+    assert (p.stdout + p.stderr).count("skipping: run") == 6

@@ -1,0 +1,164 @@
+"""lxl-train end to end at the smoke preset: outputs, MLflow, exact resume after SIGKILL, failures, DDP."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from lxl import checkpoint as ckpt
+from lxl.track.mlflow import runs_of_experiment
+
+PY = sys.executable
+
+
+def train(args, env, timeout=600, check=True):
+    p = subprocess.run([PY, "-m", "lxl.train", *args], env=env, capture_output=True, text=True, timeout=timeout)
+    if check and p.returncode != 0:
+        raise AssertionError(
+            f"lxl-train {' '.join(args)} failed ({p.returncode}):\n{p.stdout[-3000:]}\n{p.stderr[-5000:]}")
+    return p
+
+
+def smoke_args(out, data, *extra):
+    return ["experiment=smoke", f"paths.output_dir={out}", f"paths.data_dir={data}", *extra]
+
+
+def uri(out):
+    return f"sqlite:///{out}/mlflow.db"
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory, smoke_data, lxl_env):
+    out = tmp_path_factory.mktemp("run") / "a"
+    train(smoke_args(out, smoke_data), lxl_env)
+    return out
+
+
+def test_a_run_writes_everything_under_its_output_dir(smoke_run):
+    out = smoke_run
+    for rel in ("checkpoints/last.pt", "checkpoints/best.pt", "final_metrics.json", "config_resolved.yaml",
+                ".hydra/config.yaml", "train.log", "mlflow.db", "vis/00009_image.png", "vis/00009_bev.png"):
+        assert (out / rel).is_file(), rel
+    preds = sorted(p.name for p in (out / "predictions").iterdir())
+    assert preds == ["00009.txt", "00010.txt", "00011.txt"]  # one file per validation frame, empty ones too
+    final = json.loads((out / "final_metrics.json").read_text())
+    for region in ("entire_area", "roi", "dist_0_25", "lighting_standard"):
+        assert {"Car_3d", "Car_bev", "Pedestrian_3d", "Cyclist_bev", "mAP_3d", "mAP_bev"} <= set(final[region])
+    assert final["meta"]["ap_formula"] and "loss/loss" in final["losses"] and final["epochs"] == 2
+    assert not list(out.rglob("*.tmp"))
+
+
+def test_the_run_is_tracked_in_mlflow(smoke_run):
+    runs = runs_of_experiment(uri(smoke_run), "lxl")
+    assert len(runs) == 1
+    r = runs[0]
+    assert r.info.status == "FINISHED"
+    p = r.data.params
+    assert p["view_transform"] == "lxl_occupancy" and p["choice/view_transform"] == "lxl_occupancy"
+    assert p["choice/experiment"] == "smoke" and p["seed"] == "0" and int(p["params/total"]) > 1000
+    assert p["grid.pcr"].startswith("[0.0, -25.6")
+    assert r.data.tags["git_commit"] and r.data.tags["config_hash"]
+    m = r.data.metrics
+    assert {"final/entire_area/mAP_3d", "final/roi/Car_bev", "val/entire_area/Pedestrian_3d",
+            "train/loss", "epoch/loss"} <= set(m)
+    from mlflow.tracking import MlflowClient
+
+    arts = {a.path for a in MlflowClient(uri(smoke_run)).list_artifacts(r.info.run_id)}
+    assert {"config_resolved.yaml", "final_metrics.json", "checkpoints", "predictions", "vis"} <= arts
+
+
+def test_checkpoints_load_weights_only(smoke_run):
+    c = torch.load(smoke_run / "checkpoints" / "last.pt", map_location="cpu", weights_only=True)
+    assert {"model", "optimizer", "scheduler", "rng", "epoch", "global_step", "config_hash"} <= set(c)
+    assert c["epoch"] == 2 and c["global_step"] == 10
+
+
+def test_same_seed_same_metrics(smoke_run, tmp_path, smoke_data, lxl_env):
+    out = tmp_path / "b"
+    train(smoke_args(out, smoke_data), lxl_env)
+    a = json.loads((smoke_run / "final_metrics.json").read_text())
+    b = json.loads((out / "final_metrics.json").read_text())
+    assert a["entire_area"] == b["entire_area"] and a["losses"] == b["losses"]
+
+
+def test_resume_after_sigkill_is_exact(smoke_run, tmp_path, smoke_data, lxl_env):
+    out = tmp_path / "killed"
+    args = smoke_args(out, smoke_data)
+    proc = subprocess.Popen([PY, "-m", "lxl.train", *args], env=lxl_env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    last = out / "checkpoints" / "last.pt"
+    deadline = time.time() + 300
+    while time.time() < deadline:  # kill mid-epoch 2, after a few optimiser steps
+        if last.exists():
+            try:
+                if ckpt.load(last)["global_step"] >= 7:
+                    break
+            except (ValueError, FileNotFoundError):
+                pass
+        if proc.poll() is not None:
+            pytest.fail("the run finished before it could be killed")
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    step = ckpt.load(last)["global_step"]
+    assert 7 <= step < 10
+    train(args + ["resume=true"], lxl_env)
+    ref = torch.load(smoke_run / "checkpoints" / "last.pt", weights_only=True)
+    got = torch.load(last, weights_only=True)
+    assert got["global_step"] == ref["global_step"] == 10
+    for k, v in ref["model"].items():
+        assert torch.equal(got["model"][k], v), k
+    a = json.loads((smoke_run / "final_metrics.json").read_text())
+    b = json.loads((out / "final_metrics.json").read_text())
+    assert a["entire_area"] == b["entire_area"] and a["roi"] == b["roi"]
+    runs = runs_of_experiment(uri(out), "lxl")
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED"  # the resumed run continued its MLflow run
+
+
+def test_resume_refuses_another_configuration(smoke_run, lxl_env, smoke_data):
+    p = train(smoke_args(smoke_run, smoke_data, "resume=true", "seed=5"), lxl_env, check=False)
+    assert p.returncode != 0 and "written by a different configuration" in (p.stdout + p.stderr)
+
+
+def test_a_failing_run_is_recorded_failed(tmp_path, lxl_env, smoke_data):
+    out = tmp_path / "fail"
+    p = train(smoke_args(out, smoke_data, "dataset.synth=null", f"dataset.root={tmp_path}/nowhere"), lxl_env,
+              check=False)
+    assert p.returncode != 0
+    runs = runs_of_experiment(uri(out), "lxl")
+    assert len(runs) == 1 and runs[0].info.status == "FAILED"
+    assert "FileNotFoundError" in runs[0].data.tags["error"] and "nowhere" in runs[0].data.tags["error"]
+
+
+def test_multirun_goes_on_after_a_failing_job(tmp_path, lxl_env, smoke_data):
+    out = tmp_path / "multi"
+    # the cuda job fails on a CPU-only machine (or trains when a GPU exists); the cpu job must finish either way
+    p = train(["-m", *smoke_args(out, smoke_data, "trainer.max_steps=2", "trainer.device=cpu,cuda",
+                                 "trainer.visualise_frames=0")], lxl_env, check=False)
+    assert p.returncode == 0, p.stderr[-3000:]
+    runs = {r.data.params["trainer.device"]: r for r in runs_of_experiment(uri(out), "lxl")}
+    assert runs["cpu"].info.status == "FINISHED"
+    assert runs["cuda"].info.status == ("FINISHED" if torch.cuda.is_available() else "FAILED")
+    assert (out / "0" / "final_metrics.json").exists()
+
+
+@pytest.mark.slow
+def test_ddp_two_ranks(tmp_path, lxl_env, smoke_data):
+    out = tmp_path / "ddp"
+    env = dict(lxl_env, OMP_NUM_THREADS="1")
+    p = subprocess.run(
+        [PY, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "lxl.train",
+         *smoke_args(out, smoke_data, "trainer.max_steps=3", "trainer.visualise_frames=0")],
+        env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-4000:]
+    c = ckpt.load(out / "checkpoints" / "last.pt")
+    # 9 training frames over 2 ranks at batch 2: 3 steps per epoch, so 3 steps end the first epoch
+    assert c["global_step"] == 3 and c["epoch"] == 1
+    assert (out / "final_metrics.json").is_file()
+    runs = runs_of_experiment(uri(out), "lxl")
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED"  # rank 0 alone logs
+    assert not [d for d in out.iterdir() if d.is_dir() and d.name.isdigit()]  # one run dir for all ranks
