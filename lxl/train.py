@@ -221,6 +221,11 @@ class Trainer:
     # --- setup ----------------------------------------------------------------------------------------------
     def setup(self) -> None:
         cfg = self.cfg
+        for key in ("epochs", "batch_size", "eval_batch_size"):
+            if int(self.tc[key]) < 1:
+                raise ValueError(f"trainer.{key}: expected a positive integer, got {self.tc[key]}")
+        if self.tc.precision not in PRECISIONS:
+            raise ValueError(f"trainer.precision: expected one of {sorted(PRECISIONS)}, got {self.tc.precision!r}")
         torch.manual_seed(int(cfg.seed) + self.dist.rank)
         if self.dist.main:
             ensure_dataset(cfg, progress=self.progress)
@@ -513,6 +518,12 @@ def run(cfg: DictConfig) -> dict | None:
         return final
     except Exception as e:
         log.exception("run failed: %s", e)
+        if tracker.run_id is None and dist.main and cfg.tracking.enabled:  # failed before its run was opened
+            try:
+                tracker.start(cfg.get("run_name") or "failed-run", tags={"kind": "train",
+                                                                           "sweep": cfg.tracking.get("sweep")})
+            except Exception:  # noqa: BLE001  (the store itself is unusable: the error is still raised below)
+                log.warning("could not record the failure in MLflow")
         tracker.finish("FAILED", error=e)
         if dist.main:
             run_dir.mkdir(parents=True, exist_ok=True)

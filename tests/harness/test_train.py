@@ -126,8 +126,8 @@ def test_resume_refuses_another_configuration(smoke_run, lxl_env, smoke_data):
 
 def test_a_failing_run_is_recorded_failed(tmp_path, lxl_env, smoke_data):
     out = tmp_path / "fail"
-    p = train(smoke_args(out, smoke_data, "dataset.synth=null", f"dataset.root={tmp_path}/nowhere"), lxl_env,
-              check=False)
+    p = train(smoke_args(out, smoke_data, "dataset.synth=null", "dataset.image_size=[1936,1216]",
+                         f"dataset.root={tmp_path}/nowhere"), lxl_env, check=False)
     assert p.returncode != 0
     runs = runs_of_experiment(uri(out), "lxl")
     assert len(runs) == 1 and runs[0].info.status == "FAILED"
@@ -136,14 +136,14 @@ def test_a_failing_run_is_recorded_failed(tmp_path, lxl_env, smoke_data):
 
 def test_multirun_goes_on_after_a_failing_job(tmp_path, lxl_env, smoke_data):
     out = tmp_path / "multi"
-    # the cuda job fails on a CPU-only machine (or trains when a GPU exists); the cpu job must finish either way
-    p = train(["-m", *smoke_args(out, smoke_data, "trainer.max_steps=2", "trainer.device=cpu,cuda",
+    # job 1 (batch size 0) raises inside the training; job 0 must still run and the sweep exit 0
+    p = train(["-m", *smoke_args(out, smoke_data, "trainer.max_steps=2", "trainer.batch_size=2,0",
                                  "trainer.visualise_frames=0")], lxl_env, check=False)
     assert p.returncode == 0, p.stderr[-3000:]
-    runs = {r.data.params["trainer.device"]: r for r in runs_of_experiment(uri(out), "lxl")}
-    assert runs["cpu"].info.status == "FINISHED"
-    assert runs["cuda"].info.status == ("FINISHED" if torch.cuda.is_available() else "FAILED")
-    assert (out / "0" / "final_metrics.json").exists()
+    runs = {r.data.params["trainer.batch_size"]: r for r in runs_of_experiment(uri(out), "lxl")}
+    assert runs["2"].info.status == "FINISHED"
+    assert runs["0"].info.status == "FAILED" and "batch_size" in runs["0"].data.tags["error"]
+    assert (out / "0" / "final_metrics.json").exists() and (out / "1" / "error.txt").exists()
 
 
 @pytest.mark.slow
