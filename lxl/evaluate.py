@@ -102,4 +102,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from lxl.evaluate import main as _main  # see lxl.train: keep the task function picklable by reference
+
+    _main()

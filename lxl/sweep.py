@@ -104,8 +104,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="parallel jobs of the joblib launcher")
     ap.add_argument("--output", type=Path, default=None, help="root of everything written (default outputs/<name>)")
     ap.add_argument("--dry-run", action="store_true", help="print the multirun command and exit")
-    ap.add_argument("overrides", nargs="*", help="extra Hydra overrides for every job")
-    args = ap.parse_args(argv)
+    ap.add_argument("overrides", nargs="*", help="extra Hydra overrides for every job (key=value)")
+    args, rest = ap.parse_known_args(argv)
+    bad = [a for a in rest if "=" not in a or a.startswith("-")]
+    if bad:
+        ap.error(f"unrecognized arguments: {' '.join(bad)}")
+    args.overrides = list(args.overrides) + rest
     try:
         spec = load_sweep(args.sweep)
         preset_name, preset = preset_of(spec, args.preset, args.sweep)

@@ -546,4 +546,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    # Run the task function from the importable module ``lxl.train`` rather than from ``__main__``, so that
+    # process-based launchers (joblib, submitit) pickle it by reference.
+    from lxl.train import main as _main
+
+    _main()
