@@ -162,3 +162,26 @@ def test_ddp_two_ranks(tmp_path, lxl_env, smoke_data):
     runs = runs_of_experiment(uri(out), "lxl")
     assert len(runs) == 1 and runs[0].info.status == "FINISHED"  # rank 0 alone logs
     assert not [d for d in out.iterdir() if d.is_dir() and d.name.isdigit()]  # one run dir for all ranks
+
+
+def test_lxl_eval_reproduces_the_final_metrics(smoke_run, tmp_path, lxl_env):
+    out = tmp_path / "eval"
+    p = subprocess.run([PY, "-m", "lxl.evaluate", f"checkpoint={smoke_run}/checkpoints/best.pt",
+                        f"paths.output_dir={out}"], env=lxl_env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "entire_area" in p.stdout or "Entire" in p.stdout  # the official table is printed
+    a = json.loads((smoke_run / "final_metrics.json").read_text())
+    b = json.loads((out / "final_metrics.json").read_text())
+    assert a["entire_area"] == b["entire_area"] and a["roi"] == b["roi"]
+    assert sorted(x.name for x in (out / "predictions").iterdir()) == ["00009.txt", "00010.txt", "00011.txt"]
+    for f in ("00009.txt", "00010.txt"):
+        assert (out / "predictions" / f).read_text() == (smoke_run / "predictions" / f).read_text()
+    runs = runs_of_experiment(f"sqlite:///{out}/mlflow.db", "lxl_eval")
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED" and runs[0].data.tags["kind"] == "eval"
+    assert "final/entire_area/mAP_3d" in runs[0].data.metrics
+
+
+def test_lxl_eval_on_a_missing_checkpoint_is_clear(tmp_path, lxl_env):
+    p = subprocess.run([PY, "-m", "lxl.evaluate", f"checkpoint={tmp_path}/nope.pt", f"paths.output_dir={tmp_path}"],
+                       env=lxl_env, capture_output=True, text=True, timeout=120)
+    assert p.returncode != 0 and "nope.pt: no such checkpoint" in p.stderr
