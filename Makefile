@@ -6,23 +6,26 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # The CPU build of torch 2.13.0 (pip takes the file this machine carries; see ../shared/notes/STACK.md).
 TORCH_SPEC ?= torch==2.13.0
-DATA ?= data/synth_vod
-FRAMES ?= 300
+# The synthetic VoD dataset of conf/dataset/vod_synth.yaml (300 frames, seed 0, real camera size).
+DATA ?= data/synth_vod_300f_1936x1216_s0
+SEEDS ?= 1
+JOBS ?= 2
+OUT ?= outputs/ablation_small
 
 .PHONY: demo test lint clean-venv
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet "$(TORCH_SPEC)"
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
+# Main job: synthetic data -> ablation sweep over the six view transforms (small preset) -> reports/ablation.md
 demo: $(STAMP)
-	$(BIN)/lxl-data synth --out $(DATA) --frames $(FRAMES) --seed 0
-	$(BIN)/lxl-data check --root $(DATA) --dataset vod --split train --quiet
+	$(BIN)/lxl-data synth --out $(DATA) --frames 300 --seed 0 --image-size 1936x1216
 	$(BIN)/lxl-data check --root $(DATA) --dataset vod --split val --quiet
-	$(BIN)/lxl-data stats --root $(DATA) --dataset vod --split train --quiet
+	$(BIN)/lxl-sweep sweeps/ablation.yaml --preset small --seeds $(SEEDS) --launcher joblib --jobs $(JOBS) --output $(OUT)
+	$(BIN)/lxl-report sweeps/ablation.yaml --preset small --output $(OUT) --report reports/ablation.md
 
 test: $(STAMP)
 	$(BIN)/ruff check lxl tests
