@@ -24,7 +24,8 @@ from lxl.data.torch_data import Collate
 from lxl.engine import evaluate_predictions, predict_split
 from lxl.eval import flatten as flatten_metrics
 from lxl.eval.report import format_table
-from lxl.train import PRECISIONS, git_commit, make_tracker, pick_device, run_dir_of, visualise, write_json_atomic
+from lxl.io import write_json_atomic
+from lxl.train import PRECISIONS, git_commit, make_tracker, pick_device, run_dir_of, visualise
 
 log = logging.getLogger("lxl.evaluate")
 
@@ -78,8 +79,8 @@ def run(cfg: DictConfig) -> dict:
             preds, ds.reader, out_dir=out_dir / "predictions",
             distance_bins=list(tc.distance_bins) if tc.distance_bins else None, tag_key=tc.tag_key or None)
         print(format_table(metrics))
-        write_json_atomic({**metrics, "checkpoint": str(path.resolve()), "split": cfg.split},
-                          out_dir / "final_metrics.json")
+        write_json_atomic(out_dir / "final_metrics.json",
+                          {**metrics, "checkpoint": str(path.resolve()), "split": cfg.split})
         tracker.log_metrics({f"final/{k}": v for k, v in flatten_metrics(metrics).items()})
         tracker.log_artifact(out_dir / "final_metrics.json")
         tracker.log_artifacts(out_dir / "predictions", "predictions")

@@ -19,7 +19,6 @@ import logging
 import math
 import os
 import subprocess
-import tempfile
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -44,6 +43,7 @@ from lxl.data.pipeline import build_dataset, ensure_dataset, feature_stats
 from lxl.data.torch_data import Collate
 from lxl.engine import evaluate_predictions, predict_split
 from lxl.eval import flatten as flatten_metrics
+from lxl.io import write_json_atomic
 
 log = logging.getLogger("lxl.train")
 
@@ -139,14 +139,6 @@ def git_commit() -> str:
         return out.stdout.strip() if out.returncode == 0 else "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-
-
-def write_json_atomic(obj: dict, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2, sort_keys=True, default=lambda v: None if v != v else str(v))
-    os.replace(tmp, path)
 
 
 def pick_device(name: str) -> torch.device:
@@ -447,7 +439,7 @@ class Trainer:
         metrics, preds = self.validate(breakdowns=True, out_dir=pred_dir)
         final = {**metrics, "losses": {k: v for k, v in losses.items() if k.startswith("loss/")},
                  "best_epoch": s.best_epoch, "epochs": s.epoch, "steps": s.global_step, "config_hash": self.hash}
-        write_json_atomic(final, self.run_dir / "final_metrics.json")
+        write_json_atomic(self.run_dir / "final_metrics.json", final)
         self.tracker.log_metrics({f"final/{k}": v for k, v in flatten_metrics(metrics).items()}, step=s.epoch)
         self.tracker.log_artifact(self.run_dir / "final_metrics.json")
         if best.exists():

@@ -9,13 +9,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from lxl.data.readers import KittiLayoutDataset, read_points
+from lxl.io import write_json_atomic
 
 NEVER_NORMALISED = ("x", "y", "z", "time")
 
@@ -74,9 +74,5 @@ def load_or_compute_stats(
     if path.exists() and not recompute:
         return json.loads(path.read_text()), path
     stats = compute_feature_stats(ds, progress=progress)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(stats, f, indent=2)
-    os.replace(tmp, path)
+    write_json_atomic(path, stats)
     return stats, path

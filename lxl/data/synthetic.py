@@ -45,6 +45,7 @@ from lxl.geometry import (
     project_to_image,
     radar_to_camera_boxes,
 )
+from lxl.io import write_bytes_atomic
 
 # Real calibrations (VoD devkit example frame 00549, radar -> camera; TJ4DRadSet sample frame 070070).
 VOD_NATIVE_SIZE = (1936, 1216)
@@ -624,12 +625,6 @@ def _calib_text(cfg: SynthConfig) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 class _Layout:
     """Where the generator writes each file (the real layouts)."""
 
@@ -704,22 +699,22 @@ def _write_frame(root: Path, cfg: SynthConfig, i: int) -> None:
     fid = str(i).zfill(cfg.id_digits)
     fr = generate_frame(cfg, i)
     calib = fr["calib"].encode()
-    _write_atomic(layout.calib / f"{fid}.txt", calib)
-    _write_atomic(layout.label / f"{fid}.txt", fr["label"].encode())
-    _write_atomic(layout.tags / f"{fid}.json", (fr["tags"] + "\n").encode())
+    write_bytes_atomic(layout.calib / f"{fid}.txt", calib)
+    write_bytes_atomic(layout.label / f"{fid}.txt", fr["label"].encode())
+    write_bytes_atomic(layout.tags / f"{fid}.json", (fr["tags"] + "\n").encode())
     if layout.pose:
-        _write_atomic(layout.pose / f"{fid}.json", _pose_json(cfg, i, 5.0 * (i + 1)).encode())
+        write_bytes_atomic(layout.pose / f"{fid}.json", _pose_json(cfg, i, 5.0 * (i + 1)).encode())
     pts = fr["points"]
     if cfg.format == "vod":
         t = pts[:, 6]
         for variant, n_scans in (("radar", 1), ("radar_3frames", 3), ("radar_5frames", 5)):
             base = layout.radar[variant]
-            _write_atomic(base / "calib" / f"{fid}.txt", calib)
-            _write_atomic(base / "velodyne" / f"{fid}.bin", pts[t > -n_scans].tobytes())
+            write_bytes_atomic(base / "calib" / f"{fid}.txt", calib)
+            write_bytes_atomic(base / "velodyne" / f"{fid}.bin", pts[t > -n_scans].tobytes())
     else:
-        _write_atomic(layout.radar["velodyne"] / "velodyne" / f"{fid}.bin", pts.tobytes())
+        write_bytes_atomic(layout.radar["velodyne"] / "velodyne" / f"{fid}.bin", pts.tobytes())
     ext = ".jpg" if cfg.format == "vod" else ".png"
-    _write_atomic(layout.image / f"{fid}{ext}", fr["image"])  # last: its presence marks the frame complete
+    write_bytes_atomic(layout.image / f"{fid}{ext}", fr["image"])  # last: its presence marks the frame complete
 
 
 def generate_dataset(root: str | Path, cfg: SynthConfig, progress: bool = True, workers: int | None = None) -> Path:
@@ -754,7 +749,7 @@ def generate_dataset(root: str | Path, cfg: SynthConfig, progress: bool = True, 
                 link = base / name
                 if not link.exists() and not link.is_symlink():
                     link.symlink_to(os.path.relpath(target, base))
-    _write_atomic(manifest, (want + "\n").encode())
+    write_bytes_atomic(manifest, (want + "\n").encode())
     ids = [str(i).zfill(cfg.id_digits) for i in range(cfg.frames)]
     todo = [i for i, fid in enumerate(ids) if not all(p.exists() for p in layout.frame_files(fid))]
     if workers is None:  # a process pool pays off only for a few dozen frames or more
@@ -774,7 +769,7 @@ def generate_dataset(root: str | Path, cfg: SynthConfig, progress: bool = True, 
     n_val = int(round(cfg.frames * cfg.val_fraction)) if cfg.frames > 1 else 0
     n_train = cfg.frames - n_val
     train, val = ids[:n_train], ids[n_train:] or ids[-1:]
-    _write_atomic(layout.split_dir / "train.txt", ("\n".join(train) + "\n").encode())
-    _write_atomic(layout.split_dir / "val.txt", ("\n".join(val) + "\n").encode())
-    _write_atomic(layout.split_dir / "test.txt", b"")
+    write_bytes_atomic(layout.split_dir / "train.txt", ("\n".join(train) + "\n").encode())
+    write_bytes_atomic(layout.split_dir / "val.txt", ("\n".join(val) + "\n").encode())
+    write_bytes_atomic(layout.split_dir / "test.txt", b"")
     return root

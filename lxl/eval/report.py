@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
-from pathlib import Path
 
 from lxl.eval import metric_names as mn
+from lxl.io import jsonable, write_json_atomic  # noqa: F401  (re-exported: the evaluator's JSON writer)
 
 
 def _classes_and_metrics(result: dict) -> tuple[list[str], list[str]]:
@@ -63,35 +60,3 @@ def format_table(result: dict) -> str:
             f"{r} " + ", ".join(f"{c} {n}" for c, n in counts[r].items()) for r in regions))
     return "\n".join(lines)
 
-
-def jsonable(obj):
-    """Replace NaN / inf floats by None (JSON has no NaN) throughout a result."""
-    if isinstance(obj, dict):
-        return {k: jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def write_json_atomic(path: str | Path, obj) -> Path:
-    """Write ``obj`` as JSON to ``path`` through a temporary file in the same folder and a rename, so that
-    ``path`` is either the previous file or the complete new one, never half-written."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(jsonable(obj), f, indent=2, allow_nan=False)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path

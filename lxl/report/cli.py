@@ -12,22 +12,14 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
+from lxl.io import write_text_atomic
 from lxl.report.tables import plot, records_from_runs, render_report
 from lxl.sweep import SweepFileError, load_sweep, preset_of
 
 NAMES = {"vod": "VoD", "tj4d": "TJ4DRadSet"}
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def _provenance(sweep_file: Path, uri: str, runs, preset_name: str, preset) -> dict:
@@ -95,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     plot(spec, records, tmp_png)
     os.replace(tmp_png, plot_path)
     text = render_report(spec, records, _provenance(args.sweep, uri, runs, preset_name, preset), plot_path.name)
-    _write_atomic(report, text + "\n")
+    write_text_atomic(report, text + "\n")
     print(f"lxl-report: {len(records)} runs -> {report} (+ {plot_path.name})")
     return 0
 
