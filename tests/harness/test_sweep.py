@@ -72,3 +72,13 @@ def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
     assert p.returncode == 0
     assert len([r for r in runs_of_experiment(uri, "ablation") if "sweep_parent" not in r.data.tags]) == 6
     assert (p.stdout + p.stderr).count("skipping: run") == 6
+
+
+@pytest.mark.parametrize("launcher", ["joblib", "submitit_slurm"])
+def test_launchers_compose(launcher, tmp_path, lxl_env):
+    p = subprocess.run([PY, "-m", "lxl.train", "-m", "experiment=smoke", f"paths.output_dir={tmp_path}",
+                        f"hydra/launcher={launcher}", "--cfg", "hydra"], env=lxl_env, capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    target = {"joblib": "JoblibLauncher", "submitit_slurm": "SlurmLauncher"}[launcher]
+    assert target in p.stdout
