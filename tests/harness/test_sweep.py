@@ -76,9 +76,10 @@ def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
 
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_slurm"])
 def test_launchers_compose(launcher, tmp_path, lxl_env):
-    p = subprocess.run([PY, "-m", "lxl.train", "-m", "experiment=smoke", f"paths.output_dir={tmp_path}",
+    p = subprocess.run([PY, "-m", "lxl.train", "experiment=smoke", f"paths.output_dir={tmp_path}",
                         f"hydra/launcher={launcher}", "--cfg", "hydra"], env=lxl_env, capture_output=True, text=True,
                        timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
-    target = {"joblib": "JoblibLauncher", "submitit_slurm": "SlurmLauncher"}[launcher]
-    assert target in p.stdout
+    target = {"joblib": "hydra_plugins.hydra_joblib_launcher",
+              "submitit_slurm": "hydra_plugins.hydra_submitit_launcher"}
+    assert target[launcher] in p.stdout and f"hydra/launcher: {launcher}" in p.stdout
