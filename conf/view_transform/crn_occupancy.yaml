@@ -5,3 +5,5 @@ occ_channels: 16                      # width of the dense 3-D convs
 occ_layers: 3                         # 3 x (Conv3d 3x3x3, BN, ReLU), then Conv3d 1x1x1 -> 1 and a sigmoid
 occ_prior: 0.01                       # initial occupancy: final bias logit(0.01) = -4.595 (CRN)
 point_features: ${dataset.features}   # radar point columns (x, y, z first); sets the frustum-cell input width
+impl: fast                            # fast: cached look-up table + one embedding_bag | literal: grid_sample (the oracle)
+cache_size: 16                        # calibrations whose look-up table is kept

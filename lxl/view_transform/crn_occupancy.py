@@ -13,6 +13,10 @@ trilinearly at every voxel centre's (u, v, d), exactly as the depth is, and mult
 features: ``voxels = cat(sum_l F_l D_l, (sum_l F_l) O_crn)``, then height compression with 2 C_I channels per
 height bin. The per-frame projection + voxelisation + 3-D convs are the cost the paper calls time-consuming.
 
+``impl: literal`` resamples with ``grid_sample`` (the oracle); ``impl: fast`` (default) samples the frustum
+occupancy with the same cached trilinear taps as the depth (:mod:`lxl.view_transform.fast_lift`) and gathers both
+branches in one ``embedding_bag``; same numbers. The per-frame voxelisation and 3-D convs remain either way.
+
 Input -> output: per level features (B, N, C_I, h_l, w_l), depth (B, N, D, h_l, w_l), radar points (B, P, F) with
 mask (B, P) -> BEV (B, out_channels, Y, X).
 Differs from ``lxl_occupancy`` by where the occupancy comes from: voxelised radar points in the image frustum of
@@ -39,6 +43,7 @@ from lxl.view_transform.base import (
     ViewTransformOutput,
 )
 from lxl.view_transform.depth_supervised import project_points
+from lxl.view_transform.fast_lift import LiftCache, check_impl, gather_lift, get_lut, sample_volumes
 from lxl.view_transform.lift import project_voxels, sample_depth_literal, sample_features_literal, to_voxels
 
 VOD_POINT_FEATURES = ("x", "y", "z", "rcs", "v_r", "v_r_comp", "time")
@@ -73,7 +78,8 @@ def voxelize_frustum(
     big_h, big_w = image_shape
     h, w = frustum_shape
     nbins = grid.depth_bins
-    u, v, d, front = project_points(points, img_T_radar)  # each (B, N, P)
+    with torch.autocast(points.device.type, enabled=False):  # the projection in float32 even under autocast
+        u, v, d, front = project_points(points, img_T_radar)  # each (B, N, P)
     b, n, _ = d.shape
     col = torch.floor(u * (w / big_w))  # = floor(u / stride) when W = w * stride
     row = torch.floor(v * (h / big_h))
@@ -131,14 +137,19 @@ class CRNOccupancy(ViewTransform):
         occ_layers: number of 3x3x3 conv blocks.
         occ_prior: initial occupancy (final bias ``logit(occ_prior)``).
         point_features: names of the radar point columns (x, y, z first); sets the cell input width.
+        impl: ``"fast"`` (cached look-up table + one ``embedding_bag``; the occupancy is sampled from the same
+            trilinear taps as the depth) or ``"literal"`` (``grid_sample``); same numbers.
+        cache_size: calibrations kept by the look-up-table cache.
     """
 
     needs = frozenset({IMAGE_FEATS, DEPTH, RADAR_POINTS})
 
     def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int = 3,
                  frustum_level: int = 1, occ_channels: int = 16, occ_layers: int = 3, occ_prior: float = 0.01,
-                 point_features=VOD_POINT_FEATURES) -> None:
+                 point_features=VOD_POINT_FEATURES, impl: str = "fast", cache_size: int = 16) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
+        self.impl = check_impl(impl, "crn_occupancy")
+        self.lift_cache = LiftCache(max_cameras=cache_size)  # plain attribute: not in the state dict
         if not 0 <= int(frustum_level) < self.num_levels:
             raise ValueError(f"view_transform.frustum_level {frustum_level}: expected an index into the "
                              f"{self.num_levels} levels of strides {self.strides}")
@@ -178,8 +189,19 @@ class CRNOccupancy(ViewTransform):
             occupancy: (B, N, D, h, w) frustum occupancy, sampled trilinearly at the voxel centres' (u, v, d).
 
         Returns:
-            (B, 2C, Z, Y, X): channels [0, C) are ``depth_sampling``'s voxels, [C, 2C) the occupancy-weighted ones.
+            (B, 2C, Z, Y, X): channels [0, C) are ``depth_sampling``'s voxels, [C, 2C) the occupancy-weighted ones
+            (a strided view of the height compression's input on the fast path).
         """
+        return self._lift(inp, occupancy)[1]
+
+    def _lift(self, inp: ViewTransformInput, occupancy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The height compression's input and the (B, 2C, Z, Y, X) voxels of :meth:`lift`."""
+        if self.impl == "fast":
+            lut = get_lut(self.lift_cache, self.grid, inp, branches=2)
+            depth = sample_volumes(inp.depth, lut)  # (Q, L)
+            occ = sample_volumes([occupancy], lut, levels=[self.frustum_level])  # (Q, 1): the same trilinear taps
+            res = gather_lift(inp.image_feats, lut, [depth, occ])
+            return res.folded, res.voxels
         proj = project_voxels(self.grid, inp.img_T_radar, inp.image_shape)
         weighted, plain = 0, 0
         for fl, dl in zip(inp.image_feats, inp.depth):
@@ -189,9 +211,10 @@ class CRNOccupancy(ViewTransform):
         occ = sample_depth_literal(occupancy.to(plain.dtype), proj)[:, :, None]  # (B, N, V) -> (B, N, 1, V)
         vox = torch.cat([weighted, plain * occ], dim=2)  # (B, N, 2C, V)
         vox = (vox * proj.mask[:, :, None].to(vox.dtype)).sum(1)  # (B, N, 2C, V) -> (B, 2C, V)
-        return to_voxels(vox, self.grid)  # (B, 2C, V) -> (B, 2C, Z, Y, X)
+        vox = to_voxels(vox, self.grid)  # (B, 2C, V) -> (B, 2C, Z, Y, X)
+        return vox, vox
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
         occupancy = self.predict_occupancy(self.voxelize(inp))  # (B, N, D, h, w)
-        vox = self.lift(inp, occupancy)
-        return ViewTransformOutput(bev=self.compress(vox), voxels=vox)
+        x, vox = self._lift(inp, occupancy)
+        return ViewTransformOutput(bev=self.compress(x), voxels=vox)

@@ -11,6 +11,9 @@ target is taken only on feature pixels that have a target, normalised by their n
 averaged over the levels (so the weight means what it means for BEVDepth's single level) and weighted by
 ``depth_loss_weight`` (3.0, as BEVDepth and CRN); the result is returned as ``aux_losses["vt/depth"]``.
 
+The lift has ``depth_sampling``'s two implementations (``impl: fast`` look-up table + one ``embedding_bag``, the
+default, or ``impl: literal`` ``grid_sample``; same numbers).
+
 Input -> output: per level features (B, N, C_I, h_l, w_l) and depth (B, N, D, h_l, w_l), radar points (B, P, F)
 with mask (B, P) -> BEV (B, out_channels, Y, X) and the scalar loss ``vt/depth``.
 Differs from ``depth_sampling`` by the auxiliary depth loss only (same voxels and, for the same weights, the same
@@ -34,7 +37,8 @@ from lxl.view_transform.base import (
     ViewTransformInput,
     ViewTransformOutput,
 )
-from lxl.view_transform.depth_sampling import depth_weighted_lift
+from lxl.view_transform.depth_sampling import depth_weighted_lift, depth_weighted_lift_fast
+from lxl.view_transform.fast_lift import LiftCache, check_impl
 
 
 def project_points(points: torch.Tensor, img_T_radar: torch.Tensor, eps: float = 1e-5):
@@ -186,15 +190,20 @@ class DepthSupervised(ViewTransform):
         grid, in_channels, out_channels, strides: as :class:`ViewTransform`.
         num_convs: convs of the height compression.
         depth_loss_weight: weight of the depth loss (BEVDepth / CRN: 3.0).
+        impl: ``"fast"`` (cached look-up table + one ``embedding_bag``, as ``depth_sampling``) or ``"literal"``
+            (``grid_sample``); same numbers.
+        cache_size: calibrations kept by the look-up-table cache.
     """
 
     needs = frozenset({IMAGE_FEATS, DEPTH, RADAR_POINTS})
 
     def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int = 3,
-                 depth_loss_weight: float = 3.0) -> None:
+                 depth_loss_weight: float = 3.0, impl: str = "fast", cache_size: int = 16) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
+        self.impl = check_impl(impl, "depth_supervised")
         self.compress = HeightCompression(in_channels, grid.nz, out_channels, num_convs)
         self.depth_loss_weight = float(depth_loss_weight)
+        self.lift_cache = LiftCache(max_cameras=cache_size)  # plain attribute: not in the state dict
 
     def depth_targets(self, inp: ViewTransformInput):
         """Per level ``(depth, one_hot, valid)`` of :func:`radar_depth_targets` (no gradient)."""
@@ -218,5 +227,9 @@ class DepthSupervised(ViewTransform):
         return self.depth_loss_weight * torch.stack(losses).mean()
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
-        vox, _ = depth_weighted_lift(self.grid, inp)  # (B, C, Z, Y, X), exactly depth_sampling's
-        return ViewTransformOutput(bev=self.compress(vox), aux_losses={"vt/depth": self.depth_loss(inp)}, voxels=vox)
+        aux = {"vt/depth": self.depth_loss(inp)}
+        if self.impl == "literal":
+            vox, _ = depth_weighted_lift(self.grid, inp)  # (B, C, Z, Y, X), exactly depth_sampling's
+            return ViewTransformOutput(bev=self.compress(vox), aux_losses=aux, voxels=vox)
+        res = depth_weighted_lift_fast(self.lift_cache, self.grid, inp)
+        return ViewTransformOutput(bev=self.compress(res.folded), aux_losses=aux, voxels=res.voxels)

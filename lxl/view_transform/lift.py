@@ -3,7 +3,8 @@
 Voxel centres of the grid are projected into the image with ``img_T_radar``; each level's features are
 sampled bilinearly at the projected pixel (``F.grid_sample``, ``align_corners=False``, zero padding, exactly
 as the authors' ``SamplingBasedViewTrans``), and the depth distributions trilinearly at (u, v, d). These
-literal ``grid_sample`` functions are the reference (oracle) implementation of the sampling family.
+literal ``grid_sample`` functions are the reference (oracle) implementation of the sampling family; the plugins' default
+``impl: fast`` computes the same numbers from a cached look-up table (:mod:`lxl.view_transform.fast_lift`).
 
 Voxel order everywhere: V = Z * Y * X flattened z-major, then y, then x (``Grid.voxel_centres``).
 """
@@ -48,12 +49,13 @@ def project_voxels(
         image_shape: (H, W) of the padded network input.
 
     Returns:
-        The :class:`VoxelProjection` (float32 maths on the transform's device).
+        The :class:`VoxelProjection` (float32 maths on the transform's device, also under autocast).
     """
     h, w = image_shape
     centres = grid.voxel_centres(device=img_T_radar.device, dtype=torch.float32).reshape(-1, 3)  # (V, 3)
     t = img_T_radar.float()
-    cam = torch.einsum("bnij,vj->bnvi", t[..., :3, :3], centres) + t[..., None, :3, 3]  # (B, N, V, 3)
+    with torch.autocast(img_T_radar.device.type, enabled=False):  # an autocast einsum would run in bf16 / fp16
+        cam = torch.einsum("bnij,vj->bnvi", t[..., :3, :3], centres) + t[..., None, :3, 3]  # (B, N, V, 3)
     d = cam[..., 2]
     valid = d > eps
     d_safe = torch.clamp(d, min=eps)
@@ -72,14 +74,18 @@ def project_voxels(
 def sample_features_literal(feat: torch.Tensor, proj: VoxelProjection) -> torch.Tensor:
     """Bilinear sampling of one level at the projected voxel centres.
 
+    Half-precision features (autocast) are sampled in float32: a bf16 grid would misplace the taps by up to a pixel.
+
     Args:
         feat: (B, N, C, h, w).
     Returns:
-        (B, N, C, V).
+        (B, N, C, V) in the features' dtype promoted to at least float32.
     """
     b, n, c, h, w = feat.shape
-    g = proj.grid2d.reshape(b * n, -1, 1, 2).to(feat.dtype)  # (B*N, V, 1, 2)
-    out = F.grid_sample(feat.reshape(b * n, c, h, w), g, mode="bilinear", padding_mode="zeros", align_corners=False)
+    dtype = torch.promote_types(feat.dtype, torch.float32)
+    g = proj.grid2d.reshape(b * n, -1, 1, 2).to(dtype)  # (B*N, V, 1, 2)
+    out = F.grid_sample(feat.reshape(b * n, c, h, w).to(dtype), g, mode="bilinear", padding_mode="zeros",
+                        align_corners=False)
     return out.reshape(b, n, c, -1)  # (B*N, C, V, 1) -> (B, N, C, V)
 
 
@@ -89,12 +95,13 @@ def sample_depth_literal(depth: torch.Tensor, proj: VoxelProjection) -> torch.Te
     Args:
         depth: (B, N, D, h, w) probabilities.
     Returns:
-        (B, N, V) sampled probability (bin k's centre is at depth ``(k + 0.5) * step``).
+        (B, N, V) sampled probability (bin k's centre is at depth ``(k + 0.5) * step``), in at least float32.
     """
     b, n, dd, h, w = depth.shape
-    g = torch.cat([proj.grid2d, proj.depth[..., None]], dim=-1).to(depth.dtype)  # (B, N, V, 3) = (u, v, d)
+    dtype = torch.promote_types(depth.dtype, torch.float32)
+    g = torch.cat([proj.grid2d, proj.depth[..., None]], dim=-1).to(dtype)  # (B, N, V, 3) = (u, v, d)
     g = g.reshape(b * n, 1, -1, 1, 3)  # (B*N, 1, V, 1, 3)
-    vol = depth.reshape(b * n, 1, dd, h, w)  # the D axis is grid_sample's depth axis
+    vol = depth.reshape(b * n, 1, dd, h, w).to(dtype)  # the D axis is grid_sample's depth axis
     out = F.grid_sample(vol, g, mode="bilinear", padding_mode="zeros", align_corners=False)  # (B*N,1,1,V,1)
     return out.reshape(b, n, -1)
 
