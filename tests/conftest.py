@@ -2,15 +2,26 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+import torch
 
 from lxl.data.synthetic import SynthConfig, generate_dataset
 
 TESTS = Path(__file__).resolve().parent
 REAL_VOD = TESTS / "data" / "real" / "vod_example" / "view_of_delft_PUBLIC"
 REAL_TJ4D = TESTS / "data" / "real" / "tj4d_sample" / "TJ4DRadSet_4DRadar"
+
+
+def pytest_configure(config) -> None:
+    """Under pytest-xdist, split the cores between the workers: two workers each running torch's default of one
+    OpenMP thread per core oversubscribe the machine, and spinning OpenMP threads then make training tests run
+    up to ~10x slower (measured: the overfit test 2 min alone, 20 min beside another training test)."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if os.environ.get("PYTEST_XDIST_WORKER") and workers > 1:
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
 
 
 @pytest.fixture(scope="session")
