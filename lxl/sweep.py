@@ -142,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     runs = runs_of_experiment(uri, spec.mlflow_experiment, f"tags.sweep = '{stem}'")
     status: dict[str, int] = {}
     for r in runs:
-        status[r.info.status] = status.get(r.info.status, 0) + 1
+        if r.info.run_id != parent:  # the child runs only; the parent is still RUNNING until finish_run
+            status[r.info.status] = status.get(r.info.status, 0) + 1
     finish_run(uri, parent, "FINISHED" if proc.returncode == 0 else "FAILED")
     print(f"lxl-sweep: done in {time.time() - t0:.0f} s; runs by status: {status}; "
           f"report: lxl-report {args.sweep} --output {output}", flush=True)

@@ -51,6 +51,7 @@ def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
            "--launcher", "joblib", "--jobs", "2", "--output", str(out), f"paths.data_dir={smoke_data}"]
     p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "runs by status: {'FINISHED': 6};" in p.stdout  # the six children, not the parent
     uri = f"sqlite:///{out}/mlflow.db"
     runs = runs_of_experiment(uri, "ablation")
     children = [r for r in runs if "sweep_parent" not in r.data.tags]
