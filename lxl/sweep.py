@@ -56,6 +56,12 @@ def preset_of(spec: DictConfig, preset: str | None, path: Path) -> tuple[str, Di
     return name, spec.presets[name]
 
 
+def default_output(sweep: Path, preset_name: str, output: Path | None = None) -> Path:
+    """The sweep's output root: ``output`` if given, else ``outputs/<sweep stem>_<preset>`` (lxl-sweep writes there
+    and lxl-report reads from there, so both take it from here)."""
+    return (output or Path("outputs") / f"{Path(sweep).stem}_{preset_name}").resolve()
+
+
 def sweep_overrides(spec: DictConfig, preset: DictConfig, seeds: list[int], output: Path, parent_run_id: str | None,
                     stem: str, launcher: str, jobs: int, extra: list[str]) -> list[str]:
     """The Hydra multirun command line of the sweep."""
@@ -118,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     seeds = [int(s) for s in spec.seeds][: args.seeds] if args.seeds else [int(s) for s in spec.seeds]
     stem = args.sweep.stem
-    output = (args.output or Path("outputs") / f"{stem}_{preset_name}").resolve()
+    output = default_output(args.sweep, preset_name, args.output)
     base = sweep_overrides(spec, preset, seeds, output, None, stem, args.launcher, args.jobs, args.overrides)
     if args.dry_run:
         print(" ".join([sys.executable, "-m", "lxl.train", "-m", *base]))

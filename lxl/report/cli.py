@@ -17,7 +17,7 @@ from pathlib import Path
 
 from lxl.io import write_text_atomic
 from lxl.report.tables import plot, records_from_runs, render_report
-from lxl.sweep import SweepFileError, load_sweep, preset_of
+from lxl.sweep import SweepFileError, default_output, load_sweep, preset_of
 
 NAMES = {"vod": "VoD", "tj4d": "TJ4DRadSet"}
 
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"lxl-report: error: {e}", file=sys.stderr)
         return 2
     stem = args.sweep.stem
-    output = (args.output or Path("outputs") / f"{stem}_{preset_name}").resolve()
+    output = default_output(args.sweep, preset_name, args.output)
     db = output / "mlflow.db"
     if not db.exists():
         print(f"lxl-report: error: {db}: no MLflow store (run lxl-sweep {args.sweep} --output {output} first)",
