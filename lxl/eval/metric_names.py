@@ -27,6 +27,10 @@ WITHIN_70M = "within_70m"
 ALL = "all"
 VOD_REGIONS = (ENTIRE_AREA, ROI)
 TJ4D_REGIONS = (WITHIN_50M, WITHIN_70M, ALL)
+PROTOCOL_REGIONS = {"vod": VOD_REGIONS, "tj4d": TJ4D_REGIONS}
+# The region whose mAP_3d is a protocol's headline number (best-checkpoint selection, sweep summaries, reports):
+# VoD's entire annotated area; TJ4DRadSet's "within 70 m" (the LXL paper's TJ4D protocol).
+PRIMARY_REGION = {"vod": ENTIRE_AREA, "tj4d": WITHIN_70M}
 
 # Metric suffixes.
 METRIC_3D = "3d"
@@ -64,6 +68,19 @@ META_FRAMES_WITHOUT_TAG = "frames_without_tag"
 META_REGIONS = "regions"
 META_CLASSES = "classes"
 META_METRICS = "metrics"
+
+
+def primary_region(protocol: str) -> str:
+    """The headline region of a protocol (``"vod"`` or ``"tj4d"``); an unknown protocol is a clear error."""
+    try:
+        return PRIMARY_REGION[protocol]
+    except KeyError:
+        raise ValueError(f"protocol: expected one of {sorted(PRIMARY_REGION)}, got {protocol!r}") from None
+
+
+def primary_score(result: dict, protocol: str) -> float:
+    """The headline number of a result: ``mAP_3d`` of the protocol's primary region."""
+    return float(result[primary_region(protocol)][map_key(METRIC_3D)])
 
 
 def ap_key(cls: str, metric: str) -> str:
