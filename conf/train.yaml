@@ -12,6 +12,7 @@ defaults:
   - trainer: default
   - tracking: mlflow
   - experiment: null
+  - optional dataset_preset: ${dataset}_${experiment}
   - optional local: default
   - _self_
 

@@ -39,3 +39,20 @@ def test_unknown_view_transform_lists_the_available_ones():
     cfg.view_transform.name = "warp_drive"
     with pytest.raises(KeyError, match="available: .*lxl_occupancy.*sampling"):
         build_model(cfg)
+
+
+REAL = {"vod": "lxl_vod lxl_r_vod small smoke", "tj4d": "lxl_tj4d lxl_r_tj4d small smoke"}
+
+
+@pytest.mark.parametrize("dataset,experiment", [(d, e) for d, es in REAL.items() for e in es.split()])
+def test_every_preset_composes_with_real_data(dataset, experiment, tmp_path):
+    """``experiment=<preset> dataset=vod dataset.root=DIR`` reads the real dataset: no synthetic settings leak in
+    (the smoke preset's synthetic frame count applies to the synthetic datasets only)."""
+    cfg = compose([f"experiment={experiment}", f"dataset={dataset}", f"dataset.root={tmp_path}"])
+    assert cfg.dataset.synth is None and cfg.dataset.kind == dataset and cfg.dataset.root == str(tmp_path)
+
+
+def test_the_smoke_preset_shrinks_the_synthetic_datasets():
+    assert compose(["experiment=smoke"]).dataset.synth.frames == 12
+    assert compose(["experiment=smoke", "dataset=tj4d_synth"]).dataset.synth.frames == 12
+    assert compose(["experiment=small"]).dataset.synth.frames == 300

@@ -3,8 +3,6 @@
 defaults:
   - override /grid: vod
 dataset:
-  synth:
-    frames: 12
   image_scale: 0.125           # 1936x1216 -> 242x152
 grid:
   pillar_size: [0.64, 0.64]   # 80 x 80 pillars -> 40 x 40 BEV of 1.28 m
