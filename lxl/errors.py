@@ -30,3 +30,7 @@ class DataFormatError(ValueError):
         if got is not None:
             msg += f", got {got}"
         super().__init__(msg)
+
+
+class ForeignFolderError(DataFormatError):
+    """A folder that a writer refuses to write into because it did not create it (a user's data)."""

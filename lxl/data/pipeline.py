@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Sampler
 
 from lxl.data.readers import KittiLayoutDataset, open_dataset
 from lxl.data.stats import load_or_compute_stats
-from lxl.data.synthetic import SynthConfig, generate_dataset
+from lxl.data.synthetic import MANIFEST, SynthConfig, check_output_folder, generate_dataset
 from lxl.data.torch_data import Collate, FrameDataset
 from lxl.data.transforms import (
     ClassFilter,
@@ -21,19 +21,81 @@ from lxl.data.transforms import (
     ResizeImage,
     SelectFeatures,
 )
+from lxl.errors import ForeignFolderError
+
+REAL_DATA_HINT = "for real data use dataset=vod (View-of-Delft) or dataset=tj4d (TJ4DRadSet) with dataset.root=DIR"
+
+
+def _real_layout(root: Path) -> str | None:
+    """``"View-of-Delft"`` / ``"TJ4DRadSet"`` when ``root`` (or its release folder inside) has that layout."""
+    for base in (root, root / "view_of_delft_PUBLIC"):
+        if (base / "lidar" / "ImageSets").is_dir() or (base / "lidar" / "training").is_dir():
+            return "View-of-Delft"
+    for base in (root, root / "TJ4DRadSet_4DRadar"):
+        if (base / "ImageSets").is_dir() and (base / "training").is_dir():
+            return "TJ4DRadSet"
+    return None
+
+
+def _root_is_the_synthetic_default(cfg: DictConfig) -> bool:
+    """Whether ``dataset.root`` is the synthetic config's own location (an interpolation under ``paths``)."""
+    raw = OmegaConf.to_container(cfg.dataset, resolve=False).get("root")
+    return isinstance(raw, str) and "${" in raw
+
+
+def _dataset_chosen_on_the_command_line() -> bool:
+    """Whether the ``dataset`` config group was set explicitly (``dataset=vod_synth``) in this Hydra run."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        task = list(HydraConfig.get().overrides.task)
+    except (ImportError, ValueError, AttributeError):  # not under a Hydra app (lxl.api.compose)
+        return False
+    return any(o.lstrip("+~").split("=", 1)[0] == "dataset" for o in task)
 
 
 def ensure_dataset(cfg: DictConfig, progress: bool = True) -> Path:
     """The dataset root. A synthetic dataset (``dataset.synth`` set) is generated when missing and completed when
-    an earlier generation was cut short (the generator skips finished frames); a real one must exist."""
+    an earlier generation was cut short (the generator skips finished frames); a real one must exist.
+
+    The generator writes only into a missing or empty folder or its own dataset with the same parameters, so a
+    synthetic config pointed at a user's folder (e.g. ``dataset.root=<a real dataset>`` without
+    ``dataset=vod``) fails before anything is written. A missing ``dataset.root`` is created only where the
+    config is explicitly synthetic: its default location under ``paths.data_dir``, or a ``dataset=..._synth``
+    choice on the command line (or an empty folder the user made).
+
+    Raises:
+        ForeignFolderError: naming ``dataset.root``, for a folder the generator must not write into.
+        FileNotFoundError: a real dataset's missing ``dataset.root``.
+    """
     root = Path(cfg.dataset.root)
     synth = cfg.dataset.get("synth")
-    if synth is not None:
-        fresh = not (root / "synth_manifest.json").exists()
-        generate_dataset(root, SynthConfig(frames=int(synth.frames), seed=int(synth.seed), format=cfg.dataset.kind,
-                                           image_size=tuple(synth.image_size)), progress=progress and fresh)
-    elif not root.exists():
-        raise FileNotFoundError(f"dataset.root {root}: no such folder (set dataset.root=/path/to/the/dataset)")
+    if synth is None:
+        if not root.exists():
+            raise FileNotFoundError(f"dataset.root {root}: no such folder (set dataset.root=/path/to/the/dataset)")
+        return root
+    scfg = SynthConfig(frames=int(synth.frames), seed=int(synth.seed), format=cfg.dataset.kind,
+                       image_size=tuple(synth.image_size))
+    real = _real_layout(root) if root.is_dir() and not (root / MANIFEST).exists() else None
+    if real is not None:
+        raise ForeignFolderError(
+            root, "dataset.root", f"a folder for the synthetic {scfg.format} dataset that dataset.synth describes",
+            f"a real {real} dataset; {REAL_DATA_HINT}; nothing was written",
+        )
+    if not root.exists() and not root.is_symlink() and not (
+        _root_is_the_synthetic_default(cfg) or _dataset_chosen_on_the_command_line()
+    ):
+        raise ForeignFolderError(
+            root, "dataset.root", "an existing folder (this config is synthetic; its own dataset.root lies under "
+            "paths.data_dir)", f"a missing folder; {REAL_DATA_HINT}, or choose dataset={scfg.format}_synth "
+            "explicitly (or create the empty folder) to generate synthetic data there",
+        )
+    try:
+        resuming = check_output_folder(root, scfg)
+    except ForeignFolderError as e:
+        hint = "use another dataset.root or paths.data_dir" if e.field == "manifest" else REAL_DATA_HINT
+        raise ForeignFolderError(e.path, "dataset.root", e.expected, f"{e.got}; {hint}") from None
+    generate_dataset(root, scfg, progress=progress and not resuming)
     return root
 
 

@@ -30,6 +30,7 @@ import functools
 import json
 import multiprocessing
 import os
+import stat
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -38,6 +39,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lxl.data.kitti import format_label_line
+from lxl.errors import ForeignFolderError
 from lxl.geometry import (
     box_corners,
     boxes_to_image_2d,
@@ -717,14 +719,84 @@ def _write_frame(root: Path, cfg: SynthConfig, i: int) -> None:
     write_bytes_atomic(layout.image / f"{fid}{ext}", fr["image"])  # last: its presence marks the frame complete
 
 
+MANIFEST = "synth_manifest.json"
+
+
+def _manifest_params(cfg: SynthConfig) -> dict:
+    return json.loads(json.dumps(asdict(cfg), sort_keys=True))
+
+
+def check_output_folder(root: str | Path, cfg: SynthConfig) -> bool:
+    """Whether ``root`` may receive the dataset of ``cfg``; True when it already holds (part of) that dataset.
+
+    The generator writes only into a missing or empty folder, or one holding its own ``synth_manifest.json``
+    for the same parameters (then it resumes). Nothing is written here.
+
+    Raises:
+        ForeignFolderError: ``root`` is a file, a non-empty folder without the manifest (a user's data, e.g. a
+            real dataset) or a synthetic dataset generated with other parameters.
+    """
+    root = Path(root)
+    expected = f"a missing or empty folder, or a synthetic dataset generated with the same parameters (its {MANIFEST})"
+    untouched = "; nothing was written"
+
+    def refuse(path: Path, field: str, exp: str, got: str) -> ForeignFolderError:
+        return ForeignFolderError(path, field, exp, got + untouched)
+
+    try:
+        st = root.stat()
+    except FileNotFoundError:
+        if root.is_symlink():
+            raise refuse(root, "output folder", expected, f"a dangling symbolic link to {os.readlink(root)}") from None
+        return False
+    except OSError as e:
+        raise refuse(root, "output folder", expected, e.strerror or type(e).__name__) from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise refuse(root, "output folder", expected, "a file")
+    try:
+        entries = sorted(os.listdir(root))
+    except OSError as e:
+        raise refuse(root, "output folder", expected, e.strerror or type(e).__name__) from None
+    manifest = root / MANIFEST
+    if MANIFEST in entries:
+        try:
+            have = json.loads(manifest.read_text())
+        except OSError as e:
+            raise refuse(manifest, "manifest", "a readable synthetic-dataset manifest",
+                         e.strerror or type(e).__name__) from None
+        except ValueError:
+            have = None
+        if not isinstance(have, dict):
+            raise refuse(manifest, "manifest", "the JSON object written by lxl-data synth", "something else")
+        want = _manifest_params(cfg)
+        if have != want:
+            diff = ", ".join(f"{k}={have.get(k)!r} (not {want.get(k)!r})"
+                             for k in sorted(set(have) | set(want)) if have.get(k) != want.get(k))
+            raise refuse(manifest, "manifest", "a synthetic dataset generated with the same parameters "
+                         "(use another output folder)", f"one generated with {diff}")
+        return True
+    # what an interrupted first write of the manifest leaves (lxl.io's temporary file) is not a user's data
+    others = [e for e in entries if not (e.startswith(f".{MANIFEST}.") and e.endswith(".tmp"))]
+    if others:
+        shown = ", ".join(repr(e) for e in others[:3]) + (", ..." if len(others) > 3 else "")
+        raise refuse(root, "output folder", expected,
+                     f"a non-empty folder without {MANIFEST} ({len(others)} entries: {shown})")
+    return False
+
+
 def generate_dataset(root: str | Path, cfg: SynthConfig, progress: bool = True, workers: int | None = None) -> Path:
     """Write ``cfg.frames`` frames under ``root`` in the real layout; returns the dataset folder.
 
     ``workers`` processes generate frames in parallel (default: the CPUs, for 32 frames or more).
 
-    ``root`` becomes the ``view_of_delft_PUBLIC`` (VoD) or ``TJ4DRadSet_4DRadar`` (TJ4D) folder. Re-running
-    with the same config resumes: frames whose files all exist are skipped (their bytes would be identical).
-    A different config in an existing folder is an error rather than a silent mix.
+    ``root`` becomes the ``view_of_delft_PUBLIC`` (VoD) or ``TJ4DRadSet_4DRadar`` (TJ4D) folder. It must be
+    missing, empty, or hold a dataset generated with the same config (``synth_manifest.json``): then the run
+    resumes, skipping frames whose files all exist (their bytes would be identical). Anything else (a user's
+    folder, e.g. a real dataset, or another config's dataset) is refused before anything is written. The
+    manifest is written first, so that an interrupted generation can be resumed.
+
+    Raises:
+        ForeignFolderError: see :func:`check_output_folder`.
     """
     if cfg.format not in ("vod", "tj4d"):
         raise ValueError(f"format {cfg.format!r} unknown; expected 'vod' or 'tj4d'")
@@ -732,15 +804,10 @@ def generate_dataset(root: str | Path, cfg: SynthConfig, progress: bool = True, 
         raise ValueError(f"frames must be >= 1, got {cfg.frames}")
     root = Path(root)
     layout = _Layout(root, cfg.format)
-    manifest = root / "synth_manifest.json"
-    want = json.dumps(asdict(cfg), sort_keys=True)
-    if manifest.exists():
-        if manifest.read_text().strip() != want:
-            raise FileExistsError(
-                f"{manifest}: holds a dataset generated with {manifest.read_text().strip()}; "
-                f"refusing to mix it with {want}. Use another --out folder."
-            )
-    root.mkdir(parents=True, exist_ok=True)
+    manifest = root / MANIFEST
+    if not check_output_folder(root, cfg):
+        root.mkdir(parents=True, exist_ok=True)
+        write_bytes_atomic(manifest, (json.dumps(asdict(cfg), sort_keys=True) + "\n").encode())
     for d in layout.dirs():
         d.mkdir(parents=True, exist_ok=True)
     if cfg.format == "vod":  # the release symlinks labels, images and poses into every radar folder
@@ -749,7 +816,6 @@ def generate_dataset(root: str | Path, cfg: SynthConfig, progress: bool = True, 
                 link = base / name
                 if not link.exists() and not link.is_symlink():
                     link.symlink_to(os.path.relpath(target, base))
-    write_bytes_atomic(manifest, (want + "\n").encode())
     ids = [str(i).zfill(cfg.id_digits) for i in range(cfg.frames)]
     todo = [i for i, fid in enumerate(ids) if not all(p.exists() for p in layout.frame_files(fid))]
     if workers is None:  # a process pool pays off only for a few dozen frames or more

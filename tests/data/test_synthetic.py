@@ -9,6 +9,7 @@ import pytest
 
 from lxl.data import open_dataset
 from lxl.data.synthetic import SynthConfig, generate_dataset
+from lxl.errors import DataFormatError
 
 
 def _digest(root: Path) -> dict[str, str]:
@@ -39,7 +40,7 @@ def test_interrupted_generation_resumes_to_the_same_bytes(tmp_path):
 
 def test_refuses_to_mix_configs_in_one_folder(tmp_path):
     generate_dataset(tmp_path / "e", SynthConfig(frames=2, seed=0), progress=False)
-    with pytest.raises(FileExistsError, match="synth_manifest.json"):
+    with pytest.raises(DataFormatError, match=r"synth_manifest\.json: manifest: expected .* seed=0 \(not 1\)"):
         generate_dataset(tmp_path / "e", SynthConfig(frames=2, seed=1), progress=False)
 
 
