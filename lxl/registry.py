@@ -9,15 +9,25 @@ The registered short name is the Hydra option name, the MLflow param and the rep
 with the list of available ones. Third-party packages register through the entry-point group: each entry
 point's name is the plugin name and its object the class (``mypkg.vt:MyVT``), loaded lazily the first time a
 name is not found among the built-in ones (no import side effects).
+
+A plugin's Hydra configs travel with its package: the ``lxl.configs`` entry-point group names the folder holding
+its config groups (``mypkg = "mypkg.conf"``, the dotted path of ``mypkg/conf/``), and lxl's Hydra search-path
+plugin (``hydra_plugins/lxl_searchpath``) appends every such folder to the search path of each compose
+(:func:`config_search_paths`). The guide is in README.md, "Writing a plugin".
 """
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Callable
 from importlib.metadata import entry_points
+from pathlib import Path
 from typing import Generic, TypeVar
 
 T = TypeVar("T")
+
+#: entry-point group whose values name the config folders of third-party packages
+CONFIG_ENTRY_POINT_GROUP = "lxl.configs"
 
 
 class Registry(Generic[T]):
@@ -107,3 +117,41 @@ class Registry(Generic[T]):
     def build(self, name: str, /, **kwargs) -> T:
         """Instantiate the class registered as ``name`` with ``kwargs``."""
         return self.get(name)(**kwargs)
+
+
+def config_folder(ref: str) -> str:
+    """A Hydra search-path element for an ``lxl.configs`` entry-point value.
+
+    ``ref`` is the dotted path of a folder inside an installed package (``"mypkg.conf"`` for ``mypkg/conf/``). The
+    folder is located WITHOUT importing the package (only the top-level package's location is looked up), so
+    composing a config never runs third-party code, and the folder needs no ``__init__.py``: the result is
+    ``file:///abs/path`` when the folder exists on disk (regular and editable installs), else ``pkg://<ref>``
+    (e.g. a zipped package, which Hydra reads through importlib.resources). A value that already has a scheme
+    (``pkg://...``, ``file://...``) is returned unchanged.
+    """
+    if "://" in ref:
+        return ref
+    top, _, rest = ref.strip().partition(".")
+    try:
+        spec = importlib.util.find_spec(top)
+    except (ImportError, ValueError):
+        spec = None
+    for location in (spec.submodule_search_locations or []) if spec is not None else []:
+        folder = Path(location, *rest.split(".")) if rest else Path(location)
+        if folder.is_dir():
+            return "file://" + folder.resolve().as_posix()
+    return "pkg://" + ref.strip()
+
+
+def config_search_paths(group: str = CONFIG_ENTRY_POINT_GROUP) -> list[tuple[str, str]]:
+    """``(provider, search-path element)`` for every entry point of ``group``, sorted by entry-point name.
+
+    The provider (shown by ``lxl-train --info searchpath``) is ``"<group>:<entry-point name>"``.
+    """
+    out, seen = [], set()
+    for ep in sorted(entry_points(group=group), key=lambda e: e.name):
+        if ep.name in seen:  # the same distribution seen twice on sys.path: the first one wins, as for imports
+            continue
+        seen.add(ep.name)
+        out.append((f"{group}:{ep.name}", config_folder(ep.value)))
+    return out
