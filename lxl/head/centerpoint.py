@@ -3,7 +3,7 @@
 Paper: LXL (Xiong et al., IEEE T-IV 2023), section III-E ("we adopt the methodology of CenterPoint to
 generate category-wise heatmaps") and IV-B (minimum Gaussian radius 2, top 1000 detections, NMS distance
 thresholds 4 / 0.3 / 0.85 for Car / Pedestrian / Cyclist, 12 for TJ4DRadSet trucks); CenterPoint (Yin et al.,
-CVPR 2021). Exact semantics: ``../shared/notes/MODEL.md`` sections 1.6 and 6.
+CVPR 2021). Exact semantics: ``docs/model.md`` §7.
 
 Idea: a shared 3x3 conv reduces the fused BEV map, then one :class:`SeparateHead` per task (by default one
 task per class) predicts a class heatmap and, at every cell, the box code of an object centred there

@@ -1,7 +1,7 @@
 """CenterPoint box coder: radar boxes <-> heatmap cells + the 8-channel regression code.
 
 CenterPoint (Yin et al., CVPR 2021), as configured in LXL (IEEE T-IV 2023, section IV-B) and implemented by
-mmdet3d's ``CenterPointBBoxCoder`` with ``norm_bbox=True`` (``../shared/notes/MODEL.md`` sections 1.6, 6).
+mmdet3d's ``CenterPointBBoxCoder`` with ``norm_bbox=True`` (``docs/model.md`` §7.4).
 
 A box centre maps to heatmap cell coordinates ``u = (x - x_min) / voxel_x / stride`` (same for ``v`` with
 y), where ``voxel = grid.pillar_size`` and ``stride = grid.bev_stride`` (mmdet3d's ``out_size_factor``).

@@ -2,7 +2,7 @@
 
 CenterPoint (Yin et al., CVPR 2021) / CornerNet focal loss as configured in LXL (mmdet
 ``GaussianFocalLoss(alpha=2, gamma=4)`` with ``avg_factor = max(num_pos, 1)``, and ``L1Loss(loss_weight=0.25)``
-normalised by ``num_objs + 1e-4``; ``../shared/notes/MODEL.md`` section 6). Everything is computed in fp32;
+normalised by ``num_objs + 1e-4``; ``docs/model.md`` §7.3). Everything is computed in fp32;
 callers under autocast pass their half-precision predictions and get fp32 losses.
 
 Shapes: heatmap logits and targets (B, C, Y, X); regression maps (B, 8, Y, X); targets (B, M, 8) with

@@ -3,7 +3,7 @@
 CenterPoint (Yin et al., CVPR 2021) suppresses duplicates by centre distance instead of box IoU. LXL uses
 it per task with thresholds 4 / 0.3 / 0.85 (Car / Pedestrian / Cyclist; 12 for TJ4DRadSet trucks). As in
 mmdet3d, the threshold is compared with the **squared** centre distance ``dx**2 + dy**2``: "4" keeps cars
-whose centres are more than 2 m apart (``../shared/notes/MODEL.md`` sections 1.6 and 6).
+whose centres are more than 2 m apart (``docs/model.md`` §7.5).
 
 Input (N, 2) centres and (N,) scores -> (M,) kept indices, best score first. Differs from IoU NMS by
 ignoring box size and yaw entirely.

@@ -2,7 +2,7 @@
 
 CenterPoint (Yin et al., CVPR 2021), as used by LXL (IEEE T-IV 2023, section IV-B: "the minimum Gaussian
 radius for generating ground-truth heatmaps is set to 2"), with mmdet3d's ``gaussian_radius``,
-``draw_heatmap_gaussian`` and ``CenterHead.get_targets_single`` semantics (``../shared/notes/MODEL.md`` section 6).
+``draw_heatmap_gaussian`` and ``CenterHead.get_targets_single`` semantics (``docs/model.md`` §7.2).
 
 Each object of a task is drawn as a Gaussian peak (value 1 at its integer cell) into its class channel of
 the task heatmap, and its regression code (:func:`lxl.head.coder.encode`) is stored in a fixed-size slot

@@ -1,7 +1,7 @@
 """Image branch: YOLOX CSPDarknet backbone, YOLOX-PAFPN neck, checkpoint loading/freezing, depth head, projection.
 
 Module and state-dict names follow mmdetection so that a local YOLOX checkpoint loads key for key
-(``shared/notes/MODEL.md`` §7). Nothing is pre-trained by default and nothing is ever downloaded.
+(``docs/model.md`` §2). Nothing is pre-trained by default and nothing is ever downloaded.
 """
 
 from lxl.image.backbone import ConvModule, CSPDarknet, CSPLayer, DarknetBottleneck, Focus, SPPBottleneck

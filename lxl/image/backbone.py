@@ -3,7 +3,7 @@
 LXL (Xiong et al., IEEE T-IV 2023, Sec. III-B "Image Branch") uses the YOLOX-S backbone (``deepen_factor=0.33``,
 ``widen_factor=0.5``) pre-trained on COCO and frozen. The module and attribute names below follow
 ``mmdet/models/backbones/csp_darknet.py`` and ``mmdet/models/layers/csp_layer.py`` exactly (see
-``shared/notes/MODEL.md`` §7), so that ``CSPDarknet().state_dict()`` has the keys of an mmdet YOLOX checkpoint with the
+``docs/model.md`` §2), so that ``CSPDarknet().state_dict()`` has the keys of an mmdet YOLOX checkpoint with the
 ``backbone.`` prefix stripped (``stem.conv.conv.weight``, ``stage2.1.blocks.0.conv2.bn.running_mean``, ...).
 
 Shapes: (B, 3, H, W) -> C3, C4, C5 = (B, 128, H/8, W/8), (B, 256, H/16, W/16), (B, 512, H/32, W/32) for YOLOX-S.

@@ -1,6 +1,6 @@
 """Per-level depth distribution head and the shared image projection of LXL's image branch.
 
-LXL (Sec. III-C "depth-based sampling"; ``shared/notes/MODEL.md`` §1.1) projects the three PAFPN maps with ONE
+LXL (Sec. III-C "depth-based sampling"; ``docs/model.md`` §1 and §3) projects the three PAFPN maps with ONE
 shared 1x1 conv (``input_proj``, 128 -> C_I = 384) and predicts, per level, a categorical depth distribution over
 D = 60 one-metre bins with a 1x1 conv followed by a softmax over the bins (``DepthHead``). The view transforms weight
 the sampled image features by these probabilities; the depth-supervised plugin also needs the logits.

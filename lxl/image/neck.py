@@ -1,7 +1,7 @@
 """YOLOX PAFPN image neck, with mmdetection's module tree and state-dict key names.
 
 LXL (Sec. III-B) feeds the three CSPDarknet maps C3..C5 through the YOLOX-S path-aggregation FPN
-(``mmdet/models/necks/yolox_pafpn.py``; ``shared/notes/MODEL.md`` §7.1): a top-down pass (1x1 reduce, nearest x2
+(``mmdet/models/necks/yolox_pafpn.py``; ``docs/model.md`` §2): a top-down pass (1x1 reduce, nearest x2
 upsample, concat with the lateral, CSPLayer) followed by a bottom-up pass (3x3 stride-2 conv, concat with the reduced
 top-down map, CSPLayer), and one 1x1 ``out_convs`` per level. All CSPLayers here have no identity shortcut.
 

@@ -1,6 +1,6 @@
 """Loading a local mmdetection YOLOX checkpoint into CSPDarknet / YOLOXPAFPN, and freezing the loaded modules.
 
-LXL (Sec. IV-B; ``shared/notes/MODEL.md`` §1.8) initialises the image backbone and neck from mmdet's COCO YOLOX-S
+LXL (Sec. IV-B; ``docs/model.md`` §2 and §10) initialises the image backbone and neck from mmdet's COCO YOLOX-S
 (``yolox_s_8x8_300e_coco_20211121_095711-4592a793.pth``) and freezes them. Nothing is downloaded: the file must be
 on disk.
 

@@ -1,6 +1,6 @@
 """``crn_occupancy`` — radar 3-D occupancy grids in the image frustum, CRN style (LXL paper Sec. IV-D "Ablation
 Study", Table "Ablation studies on image feature lifting and radar assistance", row "Sampling / 3D Occupancy Grids
-(CRN)"; CRN's radar-assisted view transform, ``shared/notes/MODEL.md`` §2.3-2.4).
+(CRN)"; CRN's radar-assisted view transform, ``docs/model.md`` §5.3).
 
 The radar points are projected onto the image plane and voxelised into the frustum of one feature level
 (``frustum_level``, default the stride-16 one): D depth bins (``floor(d / step)``) x h_l rows x w_l columns, the

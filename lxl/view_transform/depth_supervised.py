@@ -2,7 +2,7 @@
 Study", Table "Ablation studies on image feature lifting and radar assistance", row "Sampling / Depth Supervise").
 
 The lift is exactly ``depth_sampling``'s (``F'_3D = sum_l F_l(u, v) * D_l(u, v, d)``, then height compression);
-the radar assists only as a training signal, in the manner of BEVDepth (``shared/notes/MODEL.md`` §3.4): the radar
+the radar assists only as a training signal, in the manner of BEVDepth (``docs/model.md`` §5.3): the radar
 points are projected into the padded input image, each lands on its nearest pixel (pixel (i, j) covers
 ``[j, j+1) x [i, i+1)``), pixels hit by several points get their mean depth, each level's ``stride x stride``
 patch keeps its nearest (minimum) valid depth, the depth is one-hot encoded over the D bins

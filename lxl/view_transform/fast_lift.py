@@ -4,7 +4,7 @@ The literal lift (:mod:`lxl.view_transform.lift`) calls ``grid_sample`` once per
 level for the depth (5-D, trilinear), materialises ``levels x voxels x channels`` copies, multiplies, sums and masks.
 Everything about *where* it samples depends only on the calibration, the image and level shapes and the grid, so
 this module computes it once per calibration (:func:`camera_lut`, cached by :class:`LiftCache`) and per frame only
-reads and accumulates features (``shared/notes/PERF.md`` §1c):
+reads and accumulates features (``docs/performance.md`` §2 and §5):
 
 * **LUT per camera** (:class:`CameraLUT`): the Q voxels whose centre passes the mask of
   :func:`~lxl.view_transform.lift.project_voxels`, and for each of them and each level l the 4 bilinear corner
