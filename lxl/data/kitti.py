@@ -1,11 +1,18 @@
-"""KITTI-style text files shared by VoD and TJ4DRadSet: labels (camera frame) and calibration.
+"""KITTI-style text files shared by VoD and TJ4DRadSet: labels (camera frame), calibration, split files.
 
 Used by the dataset readers, by the evaluator (ground truth and predictions) and by the prediction
-writer, so that every one of them parses and fails the same way.
+writer, so that every one of them parses and fails the same way. This module (like the whole evaluation
+path) imports numpy only: no torch, no OpenCV.
+
+``DontCare`` lines (KITTI's ignored regions, written
+``DontCare -1 -1 -10 x1 y1 x2 y2 -1 -1 -1 -1000 -1000 -1000 -10`` with an optional score column) are accepted
+and kept as written: only their image box means something (the official evaluation forgives 2-D false
+positives inside it). Code that wants objects only uses :meth:`KittiLabels.without_dontcare`.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,11 +24,16 @@ from lxl.errors import DataFormatError
 LABEL_COLUMNS = (
     "type truncated occluded alpha x1 y1 x2 y2 h w l x y z rotation_y [score]"
 )
+#: The KITTI name of an ignored image region (compared case-sensitively, as the official devkit does).
+DONTCARE = "DontCare"
 
 
 @dataclass(frozen=True)
 class KittiLabels:
     """The objects of one KITTI label (or prediction) file, as arrays of length K.
+
+    ``DontCare`` regions are kept as written (see the module docstring); :attr:`dontcare` marks them and
+    :meth:`without_dontcare` drops them.
 
     Attributes:
         names: (K,) class names as written.
@@ -55,7 +67,18 @@ class KittiLabels:
             z.copy() if with_score else None, np.zeros(0, np.int64),
         )
 
+    @property
+    def dontcare(self) -> np.ndarray:
+        """(K,) bool: the line is a ``DontCare`` region (name exactly ``DontCare``), not an object."""
+        return np.fromiter((n == DONTCARE for n in self.names), dtype=bool, count=len(self.names))
+
+    def without_dontcare(self) -> KittiLabels:
+        """The objects only: every line except the ``DontCare`` regions, in file order (``self`` if none)."""
+        mask = self.dontcare
+        return self if not mask.any() else self.select(~mask)
+
     def select(self, mask: np.ndarray) -> KittiLabels:
+        """The lines where ``mask`` (K,) is true, in file order."""
         idx = np.flatnonzero(mask)
         return KittiLabels(
             tuple(self.names[i] for i in idx), self.truncated[idx], self.occluded[idx], self.alpha[idx],
@@ -76,6 +99,7 @@ def _parse_float(path, lineno, field, text) -> float:
 
 _NUMERIC_FIELDS = ("truncated", "occluded", "alpha", "x1", "y1", "x2", "y2", "h", "w", "l", "x", "y", "z",
                    "rotation_y")
+_SIZE_COLUMNS = slice(7, 10)  # h, w, l inside the 14 numeric fields
 
 
 def parse_label_file(
@@ -85,15 +109,20 @@ def parse_label_file(
 ) -> KittiLabels:
     """Parse a KITTI label/prediction file with 15 or 16 whitespace-separated columns.
 
+    ``DontCare`` lines are accepted whatever ``classes`` says, with any (e.g. the standard ``-1``) sizes, and
+    kept as written; drop them with :meth:`KittiLabels.without_dontcare` where only objects are wanted.
+
     Args:
         path: the ``.txt`` file. An empty file is a frame without objects.
-        classes: if given, every ``type`` must be one of them (case-sensitive, as written on disk).
-        require_score: predictions need the 16th ``score`` column on every line.
+        classes: if given, every ``type`` except ``DontCare`` must be one of them (case-sensitive, as written
+            on disk).
+        require_score: predictions need the 16th ``score`` column on every line (``DontCare`` lines included:
+            every line of a file has the same column count).
 
     Raises:
         DataFormatError: naming the file, the line and the field, for a missing file, a wrong column count,
-            a non-numeric or non-finite field, a non-integer ``occluded``, a negative size, an unknown class,
-            or files mixing 15 and 16 columns.
+            a non-numeric or non-finite field, a non-integer ``occluded``, a negative size of an object, an
+            unknown class, or files mixing 15 and 16 columns.
     """
     path = Path(path)
     try:
@@ -102,34 +131,30 @@ def parse_label_file(
         raise DataFormatError(path, "file", "an existing KITTI label file", "missing") from None
     except UnicodeDecodeError:
         raise DataFormatError(path, "file", "a text file", "binary content") from None
-    names, rows, scores, linenos = [], [], [], []
+    names, rows, linenos = [], [], []
     ncols_seen = None
     for lineno, raw in enumerate(text.splitlines(), start=1):
         parts = raw.split()
         if not parts:
             continue
-        if len(parts) not in (15, 16):
-            raise DataFormatError(
-                path, "columns", f"15 or 16 columns ({LABEL_COLUMNS})", f"{len(parts)}", line=lineno
-            )
-        if ncols_seen is None:
-            ncols_seen = len(parts)
-        elif len(parts) != ncols_seen:
-            raise DataFormatError(
-                path, "columns", f"the same column count on every line ({ncols_seen})", f"{len(parts)}",
-                line=lineno,
-            )
+        n = len(parts)
+        if n != ncols_seen:
+            if n not in (15, 16):
+                raise DataFormatError(path, "columns", f"15 or 16 columns ({LABEL_COLUMNS})", f"{n}", line=lineno)
+            if ncols_seen is not None:
+                raise DataFormatError(
+                    path, "columns", f"the same column count on every line ({ncols_seen})", f"{n}", line=lineno,
+                )
+            ncols_seen = n
         name = parts[0]
-        if classes is not None and name not in classes:
-            raise DataFormatError(path, "type", f"one of {list(classes)}", repr(name), line=lineno)
-        vals = [_parse_float(path, lineno, f, t) for f, t in zip(_NUMERIC_FIELDS, parts[1:15])]
-        if vals[1] != int(vals[1]):
-            raise DataFormatError(path, "occluded", "an integer", repr(parts[2]), line=lineno)
-        for f, v in zip(("h", "w", "l"), vals[7:10]):
-            if v < 0:
-                raise DataFormatError(path, f, "a non-negative size", repr(v), line=lineno)
-        if len(parts) == 16:
-            scores.append(_parse_float(path, lineno, "score", parts[15]))
+        if classes is not None and name not in classes and name != DONTCARE:
+            raise DataFormatError(path, "type", f"one of {list(classes)} (or {DONTCARE})", repr(name),
+                                  line=lineno)
+        try:  # fast path; the per-field loop below only runs to name the bad field
+            vals = [float(t) for t in parts[1:n]]
+        except ValueError:
+            fields = _NUMERIC_FIELDS + ("score",)
+            vals = [_parse_float(path, lineno, f, t) for f, t in zip(fields, parts[1:n])]
         names.append(name)
         rows.append(vals)
         linenos.append(lineno)
@@ -138,7 +163,8 @@ def parse_label_file(
                               line=int(linenos[0]))
     if not rows:
         return KittiLabels.empty(with_score=require_score)
-    a = np.asarray(rows, dtype=np.float64)
+    a = np.asarray(rows, dtype=np.float64)  # (K, 14) or (K, 15) with the score
+    _check_values(path, a, names, linenos)
     return KittiLabels(
         names=tuple(names),
         truncated=a[:, 0],
@@ -148,9 +174,41 @@ def parse_label_file(
         dims_hwl=a[:, 7:10],
         location=a[:, 10:13],
         rotation_y=a[:, 13],
-        score=np.asarray(scores) if ncols_seen == 16 else None,
+        score=a[:, 14].copy() if ncols_seen == 16 else None,
         lines=np.asarray(linenos, dtype=np.int64),
     )
+
+
+def _check_values(path: Path, a: np.ndarray, names: list[str], linenos: list[int]) -> None:
+    """The value checks of :func:`parse_label_file` on the parsed (K, 14 or 15) array; the first bad line
+    (then field) is reported."""
+    fields = _NUMERIC_FIELDS + ("score",)
+    problems = []  # (row, column, expected)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        problems.append((r, c, "a finite number"))
+    occ = a[:, 1]
+    bad = np.isfinite(occ) & (occ != np.trunc(occ))
+    if bad.any():
+        problems.append((int(np.argmax(bad)), 1, "an integer"))
+    sizes = a[:, _SIZE_COLUMNS]
+    objects = np.fromiter((n != DONTCARE for n in names), dtype=bool, count=len(names))
+    bad = (sizes < 0) & objects[:, None]
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        problems.append((r, c + _SIZE_COLUMNS.start, "a non-negative size"))
+    if not problems:
+        return
+    r, c, expected = min(problems, key=lambda p: (p[0], p[1]))
+    r, c = int(r), int(c)
+    got = repr(float(a[r, c])) if expected == "a non-negative size" else repr(_raw_field(path, linenos[r], c))
+    raise DataFormatError(path, fields[c], expected, got, line=linenos[r])
+
+
+def _raw_field(path: Path, lineno: int, column: int) -> str:
+    """The text of numeric field ``column`` on line ``lineno`` (for error messages)."""
+    return path.read_text().splitlines()[lineno - 1].split()[column + 1]
 
 
 def format_label_line(
@@ -249,3 +307,49 @@ def format_calib(img_T_cam: np.ndarray, cam_T_radar: np.ndarray, imu_key: str = 
     lines.append(f"Tr_velo_to_cam: {row(cam_T_radar[:3, :])}")
     lines.append(f"{imu_key}: ")
     return "\n".join(lines) + "\n"
+
+
+def read_split(path: str | Path, digits: int) -> list[str]:
+    """Frame ids of a split file (``ImageSets/val.txt``: one integer id a line), zero-padded to ``digits``.
+
+    Raises:
+        DataFormatError: a missing file, or a line that is not an integer of at most ``digits`` digits.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise DataFormatError(path, "split file", "an existing ImageSets/<split>.txt", "missing") from None
+    except IsADirectoryError:
+        raise DataFormatError(path, "split file", "an ImageSets/<split>.txt file", "a directory") from None
+    except UnicodeDecodeError:
+        raise DataFormatError(path, "split file", "a text file of frame ids", "binary content") from None
+    ids = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        s = line.strip()
+        if not s:
+            continue
+        if not s.isdigit() or len(s) > digits:
+            raise DataFormatError(path, "frame id", f"an integer id of at most {digits} digits", repr(s),
+                                  line=lineno)
+        ids.append(s.zfill(digits))
+    return ids
+
+
+def read_tags(path: str | Path) -> dict[str, str]:
+    """Optional per-frame tags: a JSON object of string -> string; ``{}`` when the file is absent.
+
+    Raises:
+        DataFormatError: invalid JSON, or not an object of string values.
+    """
+    path = Path(path)
+    if not path.exists():
+        return {}
+    try:
+        obj = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise DataFormatError(path, "tags", "a JSON object of string values", f"invalid JSON ({e.msg})",
+                              line=e.lineno) from None
+    if not isinstance(obj, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in obj.items()):
+        raise DataFormatError(path, "tags", "a JSON object of string values", type(obj).__name__)
+    return obj

@@ -13,6 +13,7 @@ from lxl.eval.api import MissingPredictionsWarning, evaluate, evaluate_labels, l
 from lxl.eval.export import (
     FramePredictions,
     export_predictions,
+    filter_valid_predictions,
     frame_filename,
     prediction_lines,
     predictions_to_labels,
@@ -27,6 +28,7 @@ __all__ = [
     "evaluate",
     "evaluate_labels",
     "export_predictions",
+    "filter_valid_predictions",
     "flatten",
     "frame_filename",
     "list_frame_ids",

@@ -14,8 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lxl.data.kitti import KittiLabels, parse_label_file
-from lxl.data.readers import read_split, read_tags
+from lxl.data.kitti import KittiLabels, parse_label_file, read_split, read_tags
 from lxl.errors import DataFormatError
 from lxl.eval import metric_names as mn
 from lxl.eval.core import AP_FUNCTIONS, ObjectSet, compute_curve, compute_overlaps, dontcare_hits
@@ -69,6 +68,7 @@ def evaluate(
     frames: str | Path | Sequence[str] | None = None,
     with_2d: bool = False,
     curves: dict | None = None,
+    iou: str = mn.IOU_OFFICIAL,
 ) -> dict:
     """Evaluate a folder of prediction files against a folder of ground-truth label files.
 
@@ -93,6 +93,18 @@ def evaluate(
         with_2d: also compute the 2-D image-box AP and AOS (``<cls>_2d``, ``<cls>_aos``).
         curves: if a dict is given it is filled with the :class:`~lxl.eval.core.Curve` of every
             ``(region, class, metric)``.
+        iou: ``"official"`` (default): the devkit's float32 rotated IoU only. ``"exact"``: in addition, every
+            3-D / BEV AP computed again with the exact float64 rotated IoU, reported beside the official
+            numbers as ``<cls>_3d_exact``, ``<cls>_bev_exact``, ``mAP_3d_exact``, ``mAP_bev_exact`` (the
+            official keys are unchanged). The devkit's float32 IoU can give a detection identical to its
+            ground truth an IoU of 0; the exact one gives 1. Same ignore rules and thresholds; the legacy
+            ``+0.01`` is never applied to it.
+
+    Ground-truth ``DontCare`` lines are handled as the devkit does: never an object of any class; their image
+    boxes forgive the 2-D metric's false positives inside them. ``DontCare`` lines in prediction files are
+    detections of a class nobody evaluates, with the devkit's rules for those (one whose image box is under
+    40 px high, or outside the corridor in ``roi``, is an *ignored* detection that can absorb a ground truth
+    it overlaps; in 3-D / BEV the standard ``-1000`` location overlaps nothing).
 
     Returns:
         The result dict (AP in percent), see :mod:`lxl.eval.metric_names`.
@@ -101,7 +113,7 @@ def evaluate(
         DataFormatError: a missing folder, a malformed label line (file and line named), a prediction file
             without the score column, a prediction frame without a ground-truth file, missing predictions with
             ``strict``.
-        ValueError: an unknown protocol, class or AP formula, bad distance edges.
+        ValueError: an unknown protocol, class, AP formula or ``iou``, bad distance edges.
     """
     gt_dir, pred_dir = Path(gt_dir), Path(pred_dir)
     proto = get_protocol(protocol)
@@ -121,7 +133,7 @@ def evaluate(
         tags = {fid: read_tags(tag_dir / f"{fid}.json") for fid in pred_ids}
     return _evaluate(
         gts, preds, pred_ids, expected, proto, recall_points, distance_bins, tags, tag_key, strict,
-        legacy_vod_tudelft_103, classes, with_2d, curves, where=str(pred_dir),
+        legacy_vod_tudelft_103, classes, with_2d, curves, where=str(pred_dir), iou=iou,
     )
 
 
@@ -139,6 +151,7 @@ def evaluate_labels(
     frames: Sequence[str] | None = None,
     with_2d: bool = False,
     curves: dict | None = None,
+    iou: str = mn.IOU_OFFICIAL,
 ) -> dict:
     """:func:`evaluate` on in-memory labels: ``{frame id: KittiLabels}`` for ground truth and predictions.
 
@@ -159,7 +172,7 @@ def evaluate_labels(
     expected = [str(f) for f in frames] if frames is not None else sorted(gt)
     return _evaluate(
         gt, pred, pred_ids, expected, proto, recall_points, distance_bins, tags, tag_key, strict,
-        legacy_vod_tudelft_103, classes, with_2d, curves, where="predictions",
+        legacy_vod_tudelft_103, classes, with_2d, curves, where="predictions", iou=iou,
     )
 
 
@@ -211,7 +224,10 @@ def _evaluate(
     with_2d: bool,
     curves: dict | None,
     where: str,
+    iou: str = mn.IOU_OFFICIAL,
 ) -> dict:
+    if iou not in mn.IOU_MODES:
+        raise ValueError(f"iou: expected one of {list(mn.IOU_MODES)}, got {iou!r}")
     if legacy_103 and proto.name != "vod":
         raise ValueError("legacy_vod_tudelft_103 reproduces the VoD devkit wheel; it does not apply to "
                          f"the {proto.name} protocol")
@@ -248,12 +264,13 @@ def _evaluate(
         raise ValueError(f"region names collide: {dup}")
 
     objs = ObjectSet.from_labels(frame_ids, dict(gt), dict(pred))
-    metrics = mn.BOX_METRICS + ((mn.METRIC_2D,) if with_2d else ())
+    exact = mn.EXACT_BOX_METRICS if iou == mn.IOU_EXACT else ()
+    metrics = mn.BOX_METRICS + exact + ((mn.METRIC_2D,) if with_2d else ())
     overlaps = compute_overlaps(objs, metrics, legacy_103=legacy_103)
     dc_cache: dict[float, np.ndarray] = {}
     result: dict = {}
     num_valid: dict[str, dict[str, int]] = {}
-    out_metrics = mn.BOX_METRICS + (mn.IMAGE_METRICS if with_2d else ())
+    out_metrics = mn.BOX_METRICS + exact + (mn.IMAGE_METRICS if with_2d else ())
     for region in regions:
         vals: dict[str, float] = {}
         num_valid[region.name] = {}
@@ -261,7 +278,7 @@ def _evaluate(
             ign_gt, ign_dt = flags(proto, objs, cls, region)
             num_valid[region.name][cls] = int(np.count_nonzero(ign_gt == 0))
             for metric in metrics:
-                thr = proto.min_overlap[metric][cls]
+                thr = proto.min_overlap[mn.base_metric(metric)][cls]
                 dc = None
                 if metric == mn.METRIC_2D:
                     dc = dc_cache.setdefault(thr, dontcare_hits(objs, thr))
@@ -285,7 +302,10 @@ def _evaluate(
         mn.META_FRAMES: len(frame_ids),
         mn.META_MISSING_PREDICTIONS: missing,
         mn.META_LEGACY_103: bool(legacy_103),
-        mn.META_IOU_THRESHOLDS: {m: {c: proto.min_overlap[m][c] for c in classes} for m in metrics},
+        mn.META_IOU: iou,
+        mn.META_IOU_DESCRIPTION: mn.IOU_DESCRIPTIONS[iou],
+        mn.META_IOU_THRESHOLDS: {m: {c: proto.min_overlap[m][c] for c in classes} for m in metrics
+                                 if m not in exact},
         mn.META_NUM_VALID_GT: num_valid,
         mn.META_REGIONS: names,
         mn.META_CLASSES: list(classes),

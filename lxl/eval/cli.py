@@ -2,12 +2,17 @@
 
     lxl-kitti-eval --gt DIR --pred DIR --protocol vod|tj4d [--recall-points 11|40|tj4d] [--out FILE.json]
                    [--strict] [--split FILE] [--distance-bins [EDGES]] [--tags DIR [--tag-key KEY]]
-                   [--classes Car,Pedestrian] [--with-2d] [--legacy-vod-tudelft-103] [--quiet]
+                   [--classes Car,Pedestrian] [--with-2d] [--legacy-vod-tudelft-103] [--iou official|exact]
+                   [--quiet]
 
 Prints a table (saying which AP formula it used) and, with ``--out``, writes the result as JSON (atomically).
 The evaluated frames are the prediction files, as in the official tool; ground-truth frames without one are
-reported on stderr (``--strict``: an error). Bad input exits with status 2 and one line naming the file (and
-line) and what was expected.
+reported on stderr (``--strict``: an error). ``--split FILE`` names the frames to evaluate: only those are
+evaluated, and each needs a prediction file (a missing one is an error). ``--iou exact`` adds the AP with the
+exact float64 rotated IoU beside the official numbers (``*_exact`` keys and columns). Bad input exits with
+status 2 and one line naming the file (and line) and what was expected.
+
+This command imports numpy only (no torch): it starts in a fraction of a second.
 """
 
 from __future__ import annotations
@@ -61,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--with-2d", action="store_true", help="also the 2-D image-box AP and AOS")
     ap.add_argument("--legacy-vod-tudelft-103", action="store_true",
                     help="reproduce the vod-tudelft 1.0.3 wheel (+0.01 on detections inside the IoU)")
+    ap.add_argument("--iou", choices=list(mn.IOU_MODES), default=mn.IOU_OFFICIAL,
+                    help="official (default): the devkit's float32 rotated IoU; exact: also the 3-D / BEV AP with "
+                         "the exact float64 rotated IoU, beside the official numbers (*_exact keys)")
     ap.add_argument("--quiet", action="store_true", help="no table")
     return ap
 
@@ -82,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
                 distance_bins=bins, tags=args.tags, tag_key=args.tag_key, strict=args.strict,
                 legacy_vod_tudelft_103=args.legacy_vod_tudelft_103,
                 classes=args.classes.split(",") if args.classes else None, frames=args.split,
-                with_2d=args.with_2d,
+                with_2d=args.with_2d, iou=args.iou,
             )
         for w in caught:
             print(f"{PROG}: WARNING: {w.message}", file=sys.stderr)

@@ -185,15 +185,24 @@ def compute_overlaps(
 
     Args:
         objs: all frames.
-        metrics: any of ``"3d"``, ``"bev"``, ``"2d"``.
+        metrics: any of ``"3d"``, ``"bev"``, ``"2d"``, and ``"3d_exact"``, ``"bev_exact"`` (the exact float64
+            rotated IoU of :func:`lxl.eval.iou.exact_intersection_area_pairs`, not the devkit's).
         legacy_103: the vod-tudelft 1.0.3 wheel's ``+0.01`` on the detections' ``rotation_y`` (bev, 3d) and
-            image box (2d).
+            image box (2d). The exact metrics never apply it (they measure the boxes as written).
     """
-    box = any(m in metrics for m in mn.BOX_METRICS)
+    unknown = [m for m in metrics if m not in METRIC_INDEX and m not in mn.EXACT_BOX_METRICS]
+    if unknown:
+        raise ValueError(f"unknown overlap metrics {unknown}")
+    exact = any(m in metrics for m in mn.EXACT_BOX_METRICS)
+    official = any(m in metrics for m in mn.BOX_METRICS)
+    box = exact or official
     d7 = iou_mod.detection_boxes_for_iou(objs.dt_cam, legacy_103)
     g5_all, d5_all = objs.gt_cam[:, [0, 2, 3, 5, 6]], d7[:, [0, 2, 3, 5, 6]]  # (N, 5) x, z, l, w, ry
+    x5_all = objs.dt_cam[:, [0, 2, 3, 5, 6]]  # the detections as written (exact metrics)
     g_c, g_r, g_s = _reach(objs.gt_cam)
-    d_c, d_r, d_s = _reach(d7)
+    d_c, d_r, d_s = _reach(d7)  # the legacy shift rotates only: same centres and radii
+    if official:  # float32 footprint corners once per box (the devkit's rbbox_to_corners), gathered per pair
+        g_corners, d_corners = iou_mod.footprint_corners_f32(g5_all), iou_mod.footprint_corners_f32(d5_all)
     dtb = objs.dt_bbox + (0.01 if legacy_103 else 0.0)
     parts: dict[str, list[SparseOverlaps]] = {m: [] for m in metrics}
     for frames in _frame_chunks(objs):
@@ -203,14 +212,25 @@ def compute_overlaps(
             lim = g_r[pgt] + d_r[pdt] + 1e-3 + 1e-5 * (g_s[pgt] + d_s[pdt])
             near = np.flatnonzero(~(dx * dx + dz * dz > lim * lim))  # NaN-safe: keeps non-finite pairs
             bdt, bgt = pdt[near], pgt[near]
-            inter = iou_mod.intersection_area_pairs(g5_all[bgt], d5_all[bdt])
+        if exact:  # the same near pairs (the circle test holds for any exact geometry too)
+            x_inter = iou_mod.exact_intersection_area_pairs(g5_all[bgt], x5_all[bdt])
+            xz = np.flatnonzero(x_inter > 0)
+            xdt, xgt, x_inter = bdt[xz], bgt[xz], x_inter[xz]
+            if mn.METRIC_BEV_EXACT in metrics:
+                parts[mn.METRIC_BEV_EXACT].append(
+                    _sparse(xdt, xgt, iou_mod.exact_bev_iou_pairs(g5_all[xgt], x5_all[xdt], x_inter)))
+            if mn.METRIC_3D_EXACT in metrics:
+                parts[mn.METRIC_3D_EXACT].append(
+                    _sparse(xdt, xgt, iou_mod.exact_iou_3d_pairs(objs.gt_cam[xgt], objs.dt_cam[xdt], x_inter)))
+        if official:
+            inter = iou_mod.intersection_area_corners(g_corners[bgt], d_corners[bdt])
             nz = np.flatnonzero(inter > 0)  # zero intersection gives 0 for both metrics
-            bdt, bgt, inter = bdt[nz], bgt[nz], inter[nz]
+            odt, ogt, inter = bdt[nz], bgt[nz], inter[nz]
             if mn.METRIC_BEV in metrics:
                 parts[mn.METRIC_BEV].append(
-                    _sparse(bdt, bgt, iou_mod.bev_iou_pairs(g5_all[bgt], d5_all[bdt], inter)))
+                    _sparse(odt, ogt, iou_mod.bev_iou_pairs(g5_all[ogt], d5_all[odt], inter)))
             if mn.METRIC_3D in metrics:
-                parts[mn.METRIC_3D].append(_sparse(bdt, bgt, iou_mod.iou_3d_pairs(objs.gt_cam[bgt], d7[bdt], inter)))
+                parts[mn.METRIC_3D].append(_sparse(odt, ogt, iou_mod.iou_3d_pairs(objs.gt_cam[ogt], d7[odt], inter)))
         if mn.METRIC_2D in metrics:
             parts[mn.METRIC_2D].append(_sparse(pdt, pgt, iou_mod.iou_2d_pairs(objs.gt_bbox[pgt], dtb[pdt])))
     return {m: _concat(p) for m, p in parts.items()}
@@ -328,8 +348,8 @@ def compute_curve(
     d_pos = np.full(len(ign_dt), -1, np.int64)
     d_pos[di] = d_rank
     keep = (g_pos[overlaps.gt] >= 0) & (d_pos[overlaps.dt] >= 0)
-    ov = np.zeros((nf, n_d, n_g))  # (F, Dc, Gc) dense overlaps of the relevant pairs
-    ov[objs.dt_frame[overlaps.dt[keep]], d_pos[overlaps.dt[keep]], g_pos[overlaps.gt[keep]]] = overlaps.value[keep]
+    ov = np.zeros((n_g, nf, n_d))  # (Gc, F, Dc) dense overlaps of the relevant pairs, ov[g] contiguous
+    ov[g_pos[overlaps.gt[keep]], objs.dt_frame[overlaps.dt[keep]], d_pos[overlaps.dt[keep]]] = overlaps.value[keep]
     real_d = dflag != -1
 
     # --- pass 1: TP scores -------------------------------------------------------------------------------
@@ -337,7 +357,7 @@ def compute_curve(
     tp_scores = []
     for g in range(n_g):
         gcol = gflag[:, g]
-        hit = (ov[:, :, g] > min_overlap) & avail  # (F, Dc)
+        hit = (ov[g] > min_overlap) & avail  # (F, Dc)
         rows = np.flatnonzero((gcol != -1) & hit.any(axis=1))
         if not rows.size:
             continue
@@ -359,43 +379,51 @@ def compute_curve(
     if with_aos:
         galpha[objs.gt_frame[gi], g_rank] = objs.gt_alpha[gi]
         dalpha[objs.dt_frame[di], d_rank] = objs.dt_alpha[di]
-    # usable[f, t, d]: relevant, scoring at least threshold t, not yet assigned.
-    usable = (score[:, None, :] >= thresholds[None, :, None]) & real_d[:, None, :]  # (F, T, Dc)
+    # usable[f, d, t]: relevant, scoring at least threshold t, not yet assigned.
+    usable = (score[:, :, None] >= thresholds[None, None, :]) & real_d[:, :, None]  # (F, Dc, T)
     for g in range(n_g):
         gcol = gflag[:, g]
         act = gcol != -1
-        hitg = (ov[:, :, g] > min_overlap) & real_d  # (F, Dc)
+        hitg = (ov[g] > min_overlap) & real_d  # (F, Dc)
         any_hit = hitg.any(axis=1)
         fn += int(np.count_nonzero(act & ~any_hit & (gcol == 0)))
         rows = np.flatnonzero(act & any_hit)
         if not rows.size or not n_t:
             continue
-        cand = usable[rows] & hitg[rows][:, None, :]  # (R, T, Dc)
-        dfl = dflag[rows][:, None, :]  # (R, 1, Dc)
-        valid = cand & (dfl == 0)
-        ignored = cand & (dfl == 1)
-        o = np.where(valid, ov[rows, :, g][:, None, :], -np.inf)
-        has_valid = valid.any(axis=2)  # (R, T)
-        has_ign = ignored.any(axis=2)
-        det = np.where(has_valid, o.argmax(axis=2), ignored.argmax(axis=2))  # largest IoU, else first ignored
+        # The (few) detections overlapping this object, in detection order: (R, K) indices, K = most per row.
+        hit_r = hitg[rows]  # (R, Dc)
+        n_hit = hit_r.sum(axis=1)
+        k = int(n_hit.max())
+        cand = np.argsort(~hit_r, axis=1, kind="stable")[:, :k]  # (R, K) ascending detection index
+        ok = np.arange(k)[None, :] < n_hit[:, None]  # (R, K) real candidates (the rest is padding)
+        dfl = dflag[rows[:, None], cand]  # (R, K)
+        u = usable[rows[:, None], cand]  # (R, K, T)
+        valid = u & (ok & (dfl == 0))[:, :, None]
+        ignored = u & (ok & (dfl == 1))[:, :, None]
+        o = np.where(valid, ov[g][rows[:, None], cand][:, :, None], -np.inf)  # (R, K, T)
+        has_valid = valid.any(axis=1)  # (R, T)
+        has_ign = ignored.any(axis=1)
+        # largest overlap (first on ties, in detection order), else the first ignored detection
+        pick = np.where(has_valid, o.argmax(axis=1), ignored.argmax(axis=1))  # (R, T) index into K
+        det = np.take_along_axis(cand, pick, axis=1)  # (R, T) detection rank in its frame
         has = has_valid | has_ign
         g_valid = (gcol[rows] == 0)[:, None]  # (R, 1)
         fn += np.count_nonzero(~has & g_valid, axis=0)
         is_tp = has_valid & g_valid
         tp += np.count_nonzero(is_tp, axis=0)
         r_i, t_i = np.nonzero(has)
-        usable[rows[r_i], t_i, det[r_i, t_i]] = False
+        usable[rows[r_i], det[r_i, t_i], t_i] = False
         if sim is not None:
             r_i, t_i = np.nonzero(is_tp)
             f_i = rows[r_i]
             delta = galpha[f_i, g] - dalpha[f_i, det[r_i, t_i]]
             sim[f_i, t_i] += (1.0 + _cos_f64(delta)) / 2.0
-    free_valid = usable & (dflag == 0)[:, None, :]  # unassigned valid detections above each threshold
-    fp = np.count_nonzero(free_valid, axis=(0, 2))
+    free_valid = usable & (dflag == 0)[:, :, None]  # unassigned valid detections above each threshold
+    fp = np.count_nonzero(free_valid, axis=(0, 1))
     if dc_hit is not None and n_d:
         dc = np.zeros((nf, n_d), bool)
         dc[objs.dt_frame[di], d_rank] = dc_hit[di]
-        fp = fp - np.count_nonzero(free_valid & dc[:, None, :], axis=(0, 2))
+        fp = fp - np.count_nonzero(free_valid & dc[:, :, None], axis=(0, 1))
 
     # --- curves ------------------------------------------------------------------------------------------
     tp_f, fp_f, fn_f = tp.astype(np.float64), fp.astype(np.float64), fn.astype(np.float64)

@@ -218,17 +218,34 @@ def intersection_area_pairs(gt5: np.ndarray, dt5: np.ndarray) -> np.ndarray:
     near = np.flatnonzero(_maybe_overlapping(gt5, dt5))
     for start in range(0, len(near), _CHUNK):
         idx = near[start : start + _CHUNK]
-        c1 = footprint_corners_f32(gt5[idx])  # (p, 4, 2): the devkit's pts1 (query = ground truth)
-        c2 = footprint_corners_f32(dt5[idx])
-        in1 = _points_in_quads(c1, c2)  # (p, 4): corner i of box 1 inside box 2
-        in2 = _points_in_quads(c2, c1)
+        out[idx] = intersection_area_corners(footprint_corners_f32(gt5[idx]), footprint_corners_f32(dt5[idx]))
+    return out
+
+
+def intersection_area_corners(c1: np.ndarray, c2: np.ndarray) -> np.ndarray:
+    """:func:`intersection_area_pairs` from footprint corners already computed by :func:`footprint_corners_f32`.
+
+    Args:
+        c1, c2: (P, 4, 2) float32 corners of the ground truth (the devkit's ``pts1``, its query box) and of
+            the detection of each pair.
+
+    Returns:
+        (P,) float64 areas.
+    """
+    out = np.zeros(len(c1), np.float64)
+    for start in range(0, len(c1), _CHUNK):
+        sl = slice(start, start + _CHUNK)
+        a, b = c1[sl], c2[sl]
+        n = len(a)
+        in1 = _points_in_quads(a, b)  # (p, 4): corner i of box 1 inside box 2
+        in2 = _points_in_quads(b, a)
         # Interleave as the devkit collects them: c1[0], c2[0], c1[1], c2[1], ...
-        pip_pts = np.stack([c1, c2], axis=2).reshape(len(idx), 8, 2)  # (p, 4, 2, 2) -> (p, 8, 2)
-        pip_ok = np.stack([in1, in2], axis=2).reshape(len(idx), 8)  # (p, 4, 2) -> (p, 8)
-        hit, cross = _edge_crossings(c1, c2)
+        pip_pts = np.stack([a, b], axis=2).reshape(n, 8, 2)  # (p, 4, 2, 2) -> (p, 8, 2)
+        pip_ok = np.stack([in1, in2], axis=2).reshape(n, 8)  # (p, 4, 2) -> (p, 8)
+        hit, cross = _edge_crossings(a, b)
         pts = np.concatenate([pip_pts, cross], axis=1)  # (p, 24, 2)
         valid = np.concatenate([pip_ok, hit], axis=1)  # (p, 24)
-        out[idx] = _polygon_area(pts, valid)
+        out[sl] = _polygon_area(pts, valid)
     return out
 
 
@@ -314,6 +331,168 @@ def iou_2d_pairs(gt4: np.ndarray, dt4: np.ndarray, criterion: int = -1) -> np.nd
     ok = (iw > 0) & (ih > 0)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(ok, (iw * ih) / np.where(ok, ua, 1.0), 0.0)
+
+
+# --- exact geometry (not the devkit's): the ``iou="exact"`` option ----------------------------------------
+def footprint_corners_f64(boxes5: np.ndarray, origin: np.ndarray | None = None) -> np.ndarray:
+    """BEV corners of ``(x, z, l, w, ry)`` footprints in float64, with the devkit's convention and corner order.
+
+    ``x' = x + (cos(ry) * dx + sin(ry) * dz)``, ``z' = z + (-sin(ry) * dx + cos(ry) * dz)`` for the local offsets
+    ``(dx, dz)`` = ``(-l/2,-w/2), (-l/2,+w/2), (+l/2,+w/2), (+l/2,-w/2)``.
+
+    Args:
+        boxes5: (N, 5) camera-frame ``x, z, l, w, rotation_y``.
+        origin: (N, 2) subtracted from the centres first (keeps the coordinates small), or None.
+
+    Returns:
+        (N, 4, 2) float64 corners ``(x', z')``.
+    """
+    b = np.asarray(boxes5, dtype=np.float64).reshape(-1, 5)  # (N, 5)
+    c, s = np.cos(b[:, 4])[:, None], np.sin(b[:, 4])[:, None]  # (N, 1)
+    hl, hw = b[:, 2] / 2.0, b[:, 3] / 2.0
+    dx = np.stack([-hl, -hl, hl, hl], axis=1)  # (N, 4)
+    dz = np.stack([-hw, hw, hw, -hw], axis=1)
+    cx, cz = b[:, 0:1], b[:, 1:2]
+    if origin is not None:
+        cx, cz = cx - origin[:, 0:1], cz - origin[:, 1:2]
+    return np.stack([(c * dx + s * dz) + cx, (-s * dx + c * dz) + cz], axis=-1)  # (N, 4, 2)
+
+
+def _shoelace(poly: np.ndarray, cnt: np.ndarray) -> np.ndarray:
+    """Signed area (counter-clockwise positive) of polygons (P, M, 2) with ``cnt`` (P,) live vertices."""
+    m = poly.shape[1]
+    i = np.arange(m)[None, :]
+    nxt = np.where(i + 1 < cnt[:, None], i + 1, 0)  # (P, M) next live vertex, wrapping to 0
+    q = np.take_along_axis(poly, nxt[..., None], axis=1)
+    term = poly[..., 0] * q[..., 1] - q[..., 0] * poly[..., 1]  # (P, M)
+    return 0.5 * np.where(i < cnt[:, None], term, 0.0).sum(axis=1)
+
+
+def _clip_half_plane(poly: np.ndarray, cnt: np.ndarray, a: np.ndarray, b: np.ndarray, sign: np.ndarray):
+    """One Sutherland-Hodgman step: keep the part of each convex polygon on the inner side of line ``a -> b``.
+
+    Args:
+        poly: (P, M, 2) vertices, the first ``cnt`` (P,) of each row live.
+        a, b: (P, 2) the clipping edge. sign: (P,) +1 when the clipping polygon is counter-clockwise, else -1
+            (its inside is then on the right of its edges).
+
+    Returns:
+        ``(poly (P, M', 2), cnt (P,))``, M' the largest new vertex count.
+    """
+    n, m = poly.shape[:2]
+    i = np.arange(m)[None, :]
+    live = i < cnt[:, None]  # (P, M)
+    ex, ez = (b - a)[:, 0:1], (b - a)[:, 1:2]  # (P, 1)
+    d = sign[:, None] * (ex * (poly[..., 1] - a[:, 1:2]) - ez * (poly[..., 0] - a[:, 0:1]))  # (P, M)
+    inside = live & (d >= 0)
+    nxt = np.where(i + 1 < cnt[:, None], i + 1, 0)
+    pn = np.take_along_axis(poly, nxt[..., None], axis=1)  # (P, M, 2) next vertex
+    dn = np.take_along_axis(d, nxt, axis=1)
+    crossing = live & (inside != np.take_along_axis(inside, nxt, axis=1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(crossing, d / np.where(crossing, d - dn, 1.0), 0.0)  # d and dn differ in sign here
+    q = poly + t[..., None] * (pn - poly)  # (P, M, 2) where the edge to the next vertex crosses the line
+    # Each vertex emits itself if inside, then the crossing of its outgoing edge: order is kept.
+    out = np.stack([poly, q], axis=2).reshape(n, 2 * m, 2)  # (P, M, 2, 2) -> (P, 2M, 2)
+    ok = np.stack([inside, crossing], axis=2).reshape(n, 2 * m)  # (P, 2M)
+    new_cnt = ok.sum(axis=1)
+    k = max(int(new_cnt.max()) if n else 0, 1)
+    order = np.argsort(~ok, axis=1, kind="stable")[:, :k]  # live ones first, in order
+    return np.take_along_axis(out, order[..., None], axis=1), new_cnt
+
+
+def exact_intersection_area_pairs(gt5: np.ndarray, dt5: np.ndarray) -> np.ndarray:
+    """Exact (float64) intersection area of the rotated footprints of aligned pairs.
+
+    The detection's rectangle is clipped by the four half-planes of the ground truth's (Sutherland-Hodgman on
+    convex polygons), coordinates taken relative to the ground-truth centre; the area is the shoelace formula.
+    Negative sizes (``DontCare``'s -1) are used as their absolute values.
+
+    Args:
+        gt5, dt5: (P, 5) ``x, z, l, w, ry``.
+
+    Returns:
+        (P,) float64 areas.
+    """
+    gt5 = np.array(gt5, dtype=np.float64).reshape(-1, 5)  # (P, 5)
+    dt5 = np.array(dt5, dtype=np.float64).reshape(-1, 5)
+    gt5[:, 2:4], dt5[:, 2:4] = np.abs(gt5[:, 2:4]), np.abs(dt5[:, 2:4])
+    out = np.zeros(len(gt5), np.float64)
+    for start in range(0, len(gt5), _CHUNK):
+        sl = slice(start, start + _CHUNK)
+        g, d = gt5[sl], dt5[sl]
+        origin = g[:, :2]
+        clip = footprint_corners_f64(g, origin)  # (p, 4, 2) the clipping rectangle
+        poly = footprint_corners_f64(d, origin)  # (p, 4, 2) the clipped one
+        n = len(g)
+        sign = np.where(_shoelace(clip, np.full(n, 4)) >= 0, 1.0, -1.0)
+        cnt = np.full(n, 4)
+        for e in range(4):
+            poly, cnt = _clip_half_plane(poly, cnt, clip[:, e], clip[:, (e + 1) % 4], sign)
+        area = np.abs(_shoelace(poly, cnt))
+        degenerate = (g[:, 2] * g[:, 3] == 0) | (d[:, 2] * d[:, 3] == 0)
+        out[sl] = np.where(degenerate | (cnt < 3), 0.0, area)
+    return out
+
+
+def exact_bev_iou_pairs(gt5: np.ndarray, dt5: np.ndarray, inter: np.ndarray | None = None) -> np.ndarray:
+    """Exact float64 BEV IoU ``inter / (area_gt + area_dt - inter)`` of aligned pairs (0 for an empty union).
+
+    Args:
+        gt5, dt5: (P, 5) ``x, z, l, w, ry``. inter: (P,) :func:`exact_intersection_area_pairs` if known.
+    """
+    gt5 = np.asarray(gt5, dtype=np.float64).reshape(-1, 5)  # (P, 5)
+    dt5 = np.asarray(dt5, dtype=np.float64).reshape(-1, 5)
+    if inter is None:
+        inter = exact_intersection_area_pairs(gt5, dt5)
+    union = np.abs(gt5[:, 2] * gt5[:, 3]) + np.abs(dt5[:, 2] * dt5[:, 3]) - inter
+    ok = (inter > 0) & (union > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(ok, inter / np.where(ok, union, 1.0), 0.0)
+
+
+def exact_iou_3d_pairs(gt7: np.ndarray, dt7: np.ndarray, inter: np.ndarray | None = None) -> np.ndarray:
+    """Exact float64 3-D IoU of aligned pairs: the exact BEV intersection times the devkit's vertical overlap
+    ``min(y_gt, y_dt) - max(y_gt - h_gt, y_dt - h_dt)`` (boxes span ``[y - h, y]``), over the union volume.
+
+    Args:
+        gt7, dt7: (P, 7) camera boxes ``x, y, z, l, h, w, ry`` (the devkit's layout).
+        inter: (P,) exact BEV intersection areas if known.
+    """
+    gt7 = np.asarray(gt7, dtype=np.float64).reshape(-1, 7)  # (P, 7)
+    dt7 = np.asarray(dt7, dtype=np.float64).reshape(-1, 7)
+    if inter is None:
+        inter = exact_intersection_area_pairs(gt7[:, [0, 2, 3, 5, 6]], dt7[:, [0, 2, 3, 5, 6]])
+    iw = np.minimum(gt7[:, 1], dt7[:, 1]) - np.maximum(gt7[:, 1] - gt7[:, 4], dt7[:, 1] - dt7[:, 4])
+    inc = inter * iw
+    vol_gt = np.abs(gt7[:, 3] * gt7[:, 4] * gt7[:, 5])
+    vol_dt = np.abs(dt7[:, 3] * dt7[:, 4] * dt7[:, 5])
+    union = vol_gt + vol_dt - inc
+    ok = (inter > 0) & (iw > 0) & (union > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(ok, inc / np.where(ok, union, 1.0), 0.0)
+
+
+def exact_overlap_matrices(gt_cam: np.ndarray, dt_cam: np.ndarray) -> dict[str, np.ndarray]:
+    """Exact BEV / 3-D IoU between the detections and the ground truth of one frame.
+
+    Args:
+        gt_cam, dt_cam: (G, 7), (D, 7) camera boxes ``x, y, z, l, h, w, ry``.
+
+    Returns:
+        ``{"bev_exact", "3d_exact"}`` -> (D, G) float64 matrices (rows detections, as :func:`overlap_matrices`).
+    """
+    gt_cam, dt_cam = np.asarray(gt_cam, np.float64).reshape(-1, 7), np.asarray(dt_cam, np.float64).reshape(-1, 7)
+    n_gt, n_dt = len(gt_cam), len(dt_cam)
+    di, gi = np.meshgrid(np.arange(n_dt), np.arange(n_gt), indexing="ij")  # (D, G) pair indices
+    di, gi = di.reshape(-1), gi.reshape(-1)  # detection-major pairs
+    g7, d7 = gt_cam[gi], dt_cam[di]
+    g5, d5 = g7[:, [0, 2, 3, 5, 6]], d7[:, [0, 2, 3, 5, 6]]
+    inter = exact_intersection_area_pairs(g5, d5)
+    return {
+        mn.METRIC_BEV_EXACT: exact_bev_iou_pairs(g5, d5, inter).reshape(n_dt, n_gt),
+        mn.METRIC_3D_EXACT: exact_iou_3d_pairs(g7, d7, inter).reshape(n_dt, n_gt),
+    }
 
 
 def overlap_matrices(

@@ -12,6 +12,11 @@ AP values are in percent. Regions: VoD ``entire_area`` and ``roi`` (the driving 
 ``within_50m``, ``within_70m`` and ``all``; breakdowns ``dist_<lo>_<hi>`` (e.g. ``dist_0_25``) and
 ``<tag key>_<tag value>`` (e.g. ``lighting_dark``). With ``with_2d`` each region also holds ``<cls>_2d`` and
 ``<cls>_aos`` and their means.
+
+With ``iou="exact"`` each region also holds ``<cls>_3d_exact``, ``<cls>_bev_exact``, ``mAP_3d_exact`` and
+``mAP_bev_exact``: the same protocol with the exact float64 rotated IoU instead of the devkit's float32 one
+(which can give a box identical to its ground truth an IoU of 0). These are *not* the official numbers; the
+official keys keep their meaning and values.
 """
 
 from __future__ import annotations
@@ -40,6 +45,30 @@ METRIC_AOS = "aos"
 BOX_METRICS = (METRIC_3D, METRIC_BEV)
 IMAGE_METRICS = (METRIC_2D, METRIC_AOS)
 
+# The rotated IoU: the devkit's float32 one (official), or in addition the exact float64 one.
+IOU_OFFICIAL = "official"
+IOU_EXACT = "exact"
+IOU_MODES = (IOU_OFFICIAL, IOU_EXACT)
+IOU_DESCRIPTIONS = {
+    IOU_OFFICIAL: "the devkit's float32 rotated IoU (official)",
+    IOU_EXACT: "the devkit's float32 rotated IoU (official keys) and, in the *_exact keys, the exact float64 "
+    "rotated IoU (polygon intersection; vertical overlap as the devkit): not official",
+}
+EXACT_SUFFIX = "_exact"
+METRIC_3D_EXACT = METRIC_3D + EXACT_SUFFIX
+METRIC_BEV_EXACT = METRIC_BEV + EXACT_SUFFIX
+EXACT_BOX_METRICS = (METRIC_3D_EXACT, METRIC_BEV_EXACT)
+
+
+def exact_metric(metric: str) -> str:
+    """``"3d"`` -> ``"3d_exact"``: the metric computed with the exact rotated IoU."""
+    return metric + EXACT_SUFFIX
+
+
+def base_metric(metric: str) -> str:
+    """``"3d_exact"`` -> ``"3d"`` (its IoU threshold and ignore rules); other metrics unchanged."""
+    return metric[: -len(EXACT_SUFFIX)] if metric.endswith(EXACT_SUFFIX) else metric
+
 # AP formulas (``recall_points``).
 R11 = "11"
 R40 = "40"
@@ -60,6 +89,8 @@ META_AP_FORMULA_DESCRIPTION = "ap_formula_description"
 META_FRAMES = "frames"
 META_MISSING_PREDICTIONS = "gt_frames_without_prediction"
 META_LEGACY_103 = "legacy_vod_tudelft_103"
+META_IOU = "iou"
+META_IOU_DESCRIPTION = "iou_description"
 META_NUM_VALID_GT = "num_valid_gt"
 META_IOU_THRESHOLDS = "iou_thresholds"
 META_DISTANCE_BINS = "distance_bins"

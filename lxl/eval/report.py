@@ -13,10 +13,10 @@ def _classes_and_metrics(result: dict) -> tuple[list[str], list[str]]:
     return list(meta[mn.META_CLASSES]), list(meta[mn.META_METRICS])
 
 
-def _cell(v) -> str:
+def _cell(v, width: int = 7) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
-        return f"{'-':>7}"
-    return f"{v:7.2f}"
+        return f"{'-':>{width}}"
+    return f"{v:{width}.2f}"
 
 
 def format_table(result: dict) -> str:
@@ -36,22 +36,27 @@ def format_table(result: dict) -> str:
         f"AP in %, {meta[mn.META_AP_FORMULA_DESCRIPTION]}",
         f"IoU thresholds: {thr_txt}",
     ]
+    if meta.get(mn.META_IOU, mn.IOU_OFFICIAL) == mn.IOU_EXACT:
+        lines.append("*_exact columns: the same AP with the exact float64 rotated IoU (polygon intersection), "
+                     "NOT the official numbers; the other columns use the devkit's float32 IoU (official)")
     if meta[mn.META_MISSING_PREDICTIONS]:
         lines.append(f"WARNING: {len(meta[mn.META_MISSING_PREDICTIONS])} ground-truth frames without a prediction "
                      "file were not evaluated")
-    width = 7 * len(metrics) + 2 * (len(metrics) - 1)
+    widths = [max(7, len(m)) for m in metrics]
+    width = sum(widths) + 2 * (len(metrics) - 1)
     regions = meta[mn.META_REGIONS]
     rw = max(14, *(len(r) for r in regions)) + 2
     groups = classes + ["mAP"]
     lines.append("")
     lines.append(" " * rw + "   ".join(f"{g:^{width}}" for g in groups))
-    lines.append(f"{'region':<{rw}}" + "   ".join("  ".join(f"{m:>7}" for m in metrics) for _ in groups))
+    lines.append(f"{'region':<{rw}}" + "   ".join("  ".join(f"{m:>{w}}" for m, w in zip(metrics, widths))
+                                                    for _ in groups))
     for r in regions:
         vals = result[r]
         cells = []
         for g in groups:
             keys = [mn.map_key(m) if g == "mAP" else mn.ap_key(g, m) for m in metrics]
-            cells.append("  ".join(_cell(vals.get(k)) for k in keys))
+            cells.append("  ".join(_cell(vals.get(k), w) for k, w in zip(keys, widths)))
         lines.append(f"{r:<{rw}}" + "   ".join(cells))
     counts = meta.get(mn.META_NUM_VALID_GT, {})
     if counts:
