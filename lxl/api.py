@@ -32,6 +32,10 @@ def config_dir() -> Path:
 
 
 def compose(overrides: list[str] | None = None, config_name: str = "train") -> DictConfig:
-    """Compose a config from ``conf/`` with Hydra command-line style overrides (no run directory)."""
+    """Compose a config from ``conf/`` with Hydra command-line style overrides (no run directory).
+
+    The config folders of installed plugin packages (``lxl.configs`` entry points) are on the search path too,
+    after ``conf/``, added by lxl's Hydra search-path plugin (``hydra_plugins/lxl_searchpath``).
+    """
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
         return hydra_compose(config_name=config_name, overrides=list(overrides or []))
