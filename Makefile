@@ -4,7 +4,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# The CPU build of torch 2.13.0 (pip takes the file this machine carries; see ../shared/notes/STACK.md).
+# The CPU build of torch 2.13.0 (pip takes the file this machine carries; see docs/stack.md).
 TORCH_SPEC ?= torch==2.13.0
 # The synthetic VoD dataset of conf/dataset/vod_synth.yaml (300 frames, seed 0, real camera size).
 DATA ?= data/synth_vod_300f_1936x1216_s0

@@ -9,3 +9,7 @@ split: val             # split of the checkpoint's dataset to evaluate
 dataset_root: null     # evaluate on another copy / the real dataset instead (same layout)
 tracking:
   experiment: lxl_eval
+hydra:
+  help:
+    app_name: lxl-eval
+    header: "lxl-eval: evaluate a checkpoint with the official metrics (lxl ${lxl.version:}). Usage: lxl-eval checkpoint=PATH [split=val] [key=value ...]"

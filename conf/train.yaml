@@ -21,10 +21,23 @@ resume: false      # continue from the latest checkpoint under paths.output_dir
 run_name: null     # default: <experiment>-<view_transform>-s<seed>
 paths:
   data_dir: data                                   # synthetic datasets are generated here
-  output_dir: outputs/${lxl.run_id:}               # everything a command writes (runs, checkpoints, MLflow)
+  root: outputs                                    # default home of runs and of the one MLflow store
+  output_dir: ${paths.root}/${lxl.run_id:}         # this run's folder (new or empty; resume=true continues one)
   cache_dir: null                                  # feature statistics (default $LXL_CACHE_DIR or ~/.cache/lxl)
+evaluation:
+  # LXL's evaluation keeps only predictions whose centre lies inside the point-cloud range and whose projected
+  # box overlaps the image (the authors' convert_valid_bboxes) before the official AP; false = every prediction.
+  valid_box_filter: true
+  exact_iou: false         # also report AP with the exact rotated IoU (beside the official numbers)
 
 hydra:
+  callbacks:
+    output_guard:   # never over a finished run, never into a foreign folder, one process per folder
+      _target_: lxl.rundir.OutputDirGuard
+  help:
+    app_name: lxl-train
+    header: "lxl-train: train and evaluate LXL / LXL-R (lxl ${lxl.version:}). Usage: lxl-train [key=value ...]"
+    footer: "Docs: README.md. Hydra options: lxl-train --hydra-help. lxl's version: lxl-train --version."
   run:
     dir: ${paths.output_dir}
   sweep:

@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lxl.io import fix_mode
+
 CHECKPOINT_DIR = "checkpoints"
 LAST = "last.pt"
 BEST = "best.pt"
@@ -53,6 +55,7 @@ def save_atomic(obj: dict, path: str | Path) -> Path:
     os.close(fd)
     try:
         torch.save(obj, tmp)
+        fix_mode(tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

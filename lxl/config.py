@@ -23,9 +23,21 @@ def _run_id() -> str:
     return time.strftime("%Y-%m-%d_%H-%M-%S")
 
 
+def default_tracking_uri(root: str | Path = "outputs") -> str:
+    """``$LXL_TRACKING_URI``, else the sqlite store ``<root>/mlflow.db`` (absolute)."""
+    env = os.environ.get("LXL_TRACKING_URI", "").strip()
+    return env or f"sqlite:///{Path(root).expanduser().resolve()}/mlflow.db"
+
+
 def register_resolvers() -> None:
     if not OmegaConf.has_resolver("lxl.abspath"):
         OmegaConf.register_new_resolver("lxl.abspath", lambda p: str(Path(p).expanduser().resolve()))
+    if not OmegaConf.has_resolver("lxl.tracking_uri"):
+        OmegaConf.register_new_resolver("lxl.tracking_uri", lambda root: default_tracking_uri(root))
+    if not OmegaConf.has_resolver("lxl.version"):
+        from lxl import __version__
+
+        OmegaConf.register_new_resolver("lxl.version", lambda: __version__)
     if not OmegaConf.has_resolver("lxl.run_id"):
         OmegaConf.register_new_resolver("lxl.run_id", _run_id, use_cache=True)
 
@@ -60,3 +72,72 @@ def flatten(d: dict, prefix: str = "") -> dict[str, object]:
 
 
 register_resolvers()
+
+
+class ConfigError(ValueError):
+    """A user mistake in the configuration: one line naming the key, what was expected and what was given."""
+
+    def __init__(self, key: str, expected: str, got=..., hint: str = "") -> None:
+        self.key, self.expected, self.got = key, expected, got
+        text = f"{key}: expected {expected}" + ("" if got is ... else f", got {got!r}")
+        super().__init__(text + (f"; {hint}" if hint else ""))
+
+
+def resume_mismatch(checkpoint: str | Path, stored_hash, current_hash: str) -> ConfigError:
+    """``resume=true`` over a checkpoint that another configuration wrote."""
+    return ConfigError("resume=true", f"the configuration that wrote {checkpoint} (config hash {stored_hash})",
+                       f"config hash {current_hash}",
+                       hint="resume with the same overrides, or start a new run in another paths.output_dir")
+
+
+PRECISION_NAMES = ("fp32", "bf16", "fp16")
+# trainer key -> smallest allowed value (None: may be null = off)
+_TRAINER_INTS = {"epochs": 1, "batch_size": 1, "eval_batch_size": 1, "num_workers": 0, "val_every": 0,
+                 "log_every": 1, "checkpoint_every": 0, "visualise_frames": 0}
+_TRAINER_OPTIONAL_INTS = {"max_steps": 1, "limit_val_frames": 1}
+
+
+def _int(key: str, v, lo: int) -> None:
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        raise ConfigError(key, f"an integer >= {lo}", v)
+
+
+def check_run_config(cfg: DictConfig) -> None:
+    """Check what a run needs before it touches anything (data, folders, MLflow); raises :class:`ConfigError`."""
+    tc = cfg.trainer
+    for k, lo in _TRAINER_INTS.items():
+        _int(f"trainer.{k}", tc[k], lo)
+    for k, lo in _TRAINER_OPTIONAL_INTS.items():
+        if tc[k] is not None:
+            _int(f"trainer.{k}", tc[k], lo)
+    if tc.precision not in PRECISION_NAMES:
+        raise ConfigError("trainer.precision", f"one of {', '.join(PRECISION_NAMES)}", tc.precision)
+    try:
+        clip = float(tc.grad_clip)
+    except (TypeError, ValueError):
+        clip = -1.0
+    if not clip > 0:
+        raise ConfigError("trainer.grad_clip", "a positive number (the gradient-norm clip)", tc.grad_clip)
+    dev = str(tc.device)
+    if dev not in ("auto", "cpu") and not dev.startswith("cuda"):
+        raise ConfigError("trainer.device", "auto, cpu, cuda or cuda:N", dev)
+    if dev.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError("trainer.device", "auto or cpu (no CUDA device is available here)", dev)
+    if tc.precision == "fp16" and dev == "cpu":
+        raise ConfigError("trainer.precision", "fp32 or bf16 on the CPU (fp16 autocast is GPU-only)", "fp16")
+    ckpt = cfg.image.get("checkpoint")
+    if ckpt is not None and not Path(str(ckpt)).expanduser().is_file():
+        raise ConfigError("image.checkpoint", "a local YOLOX checkpoint file (nothing is downloaded)", str(ckpt))
+    root = cfg.dataset.get("root")
+    if cfg.dataset.get("synth") is None and not Path(str(root)).is_dir():
+        raise ConfigError("dataset.root", f"the folder of a real {cfg.dataset.kind} dataset (no such folder)",
+                          str(root))
+    bins = tc.get("distance_bins")
+    if bins is not None:
+        b = list(bins)
+        if len(b) < 2 or any(not isinstance(x, (int, float)) for x in b) or any(x >= y for x, y in zip(b, b[1:])):
+            raise ConfigError("trainer.distance_bins", "null or increasing distances in metres, e.g. [0, 25, 50]",
+                              b)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +12,7 @@ from tqdm import tqdm
 from lxl.data.kitti import parse_label_file
 from lxl.data.readers import KittiLayoutDataset, read_image_size
 from lxl.eval import evaluate_labels
-from lxl.eval.export import FramePredictions, export_predictions, predictions_to_labels
+from lxl.eval.export import FramePredictions, export_predictions, predictions_to_labels, valid_box_mask
 from lxl.model import Detector
 from lxl.types import Batch
 
@@ -52,6 +52,15 @@ def ground_truth(reader: KittiLayoutDataset, frame_ids: Iterable[str]):
     return {fid: parse_label_file(reader.label_path(fid)) for fid in frame_ids}
 
 
+def keep_valid(p: FramePredictions, pcr: Sequence[float]) -> FramePredictions:
+    """The predictions of a frame that pass LXL's ``convert_valid_bboxes`` filter."""
+    if len(p.scores) == 0 or p.image_size is None:
+        return p
+    keep = valid_box_mask(p.boxes, p.img_T_cam, p.cam_T_radar, p.image_size, pcd_range=pcr)
+    return FramePredictions(p.boxes[keep], p.scores[keep], [n for n, k in zip(p.names, keep) if k], p.img_T_cam,
+                            p.cam_T_radar, p.image_size)
+
+
 def evaluate_predictions(
     preds: dict[str, FramePredictions],
     reader: KittiLayoutDataset,
@@ -59,6 +68,8 @@ def evaluate_predictions(
     distance_bins=None,
     tag_key: str | None = None,
     out_dir: str | Path | None = None,
+    valid_box_range: Sequence[float] | None = None,
+    exact_iou: bool = False,
 ) -> dict:
     """Official metrics of ``preds`` against the reader's label files (optionally writing the KITTI files).
 
@@ -66,11 +77,17 @@ def evaluate_predictions(
         protocol: ``vod`` or ``tj4d`` (default: the reader's dataset).
         distance_bins / tag_key: breakdown regions (see ``lxl.eval.evaluate``); tags come from the reader.
         out_dir: if given, one prediction file per frame is written there (empty files included).
+        valid_box_range: the point-cloud range ``(x0, y0, z0, x1, y1, z1)`` of LXL's prediction filter
+            (``lxl.eval.export.valid_box_mask``: centre inside the range, projected box overlapping the image),
+            applied before the files are written and evaluated; None keeps every prediction.
+        exact_iou: also report AP with the exact rotated IoU, beside the official numbers.
     """
     protocol = protocol or reader.spec.name
     ids = list(reader.frame_ids)
     for fid in ids:  # frames without detections still count
         preds.setdefault(fid, FramePredictions(np.zeros((0, 7)), np.zeros(0), [], np.eye(3, 4), np.eye(4), None))
+    if valid_box_range is not None:
+        preds = {fid: keep_valid(p, valid_box_range) for fid, p in preds.items()}
     if out_dir is not None:
         export_predictions(out_dir, preds, dataset=reader.spec.name, frame_ids=ids)
     labels = {fid: predictions_to_labels(p) for fid, p in preds.items()}

@@ -10,15 +10,19 @@ prints the official table, writes the KITTI prediction files (one per frame) and
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from lxl import __version__, rundir
 from lxl import checkpoint as ckpt
 from lxl.api import config_dir
 from lxl.build import build_model
-from lxl.config import flatten, resolved_container
+from lxl.config import ConfigError, check_run_config, flatten, resolved_container
+from lxl.errors import DataFormatError
+from lxl.eval.metric_names import META
 from lxl.data.pipeline import build_dataset, feature_stats
 from lxl.data.torch_data import Collate
 from lxl.engine import evaluate_predictions, predict_split
@@ -42,6 +46,7 @@ def eval_config(cfg: DictConfig, stored: DictConfig) -> DictConfig:
         out.tracking = cfg.tracking
         for k in EVAL_TRAINER_KEYS:
             out.trainer[k] = cfg.trainer[k]
+        out.evaluation = cfg.evaluation
         out.dataset.val_split = cfg.split
         if cfg.dataset_root:
             out.dataset.root = str(cfg.dataset_root)
@@ -49,10 +54,34 @@ def eval_config(cfg: DictConfig, stored: DictConfig) -> DictConfig:
     return out
 
 
+def load_checkpoint(cfg: DictConfig) -> tuple[Path, dict]:
+    """The checkpoint named by ``checkpoint=``; a missing or unreadable one is a :class:`ConfigError`."""
+    if OmegaConf.is_missing(cfg, "checkpoint") or not cfg.checkpoint:
+        raise ConfigError("checkpoint", "the path of a checkpoint, e.g. checkpoint=outputs/<run>/checkpoints/best.pt",
+                          "nothing")
+    path = Path(str(cfg.checkpoint)).expanduser()
+    if not path.is_file():
+        raise ConfigError("checkpoint", "an existing checkpoint file", f"{path}: no such checkpoint")
+    try:
+        c = ckpt.load(path)
+    except ValueError as e:
+        raise ConfigError("checkpoint", "an lxl checkpoint (written by lxl-train)", str(e)) from None
+    if "config" not in c or "model" not in c:
+        raise ConfigError("checkpoint", "an lxl training checkpoint (with its model and config)", str(path))
+    return path, c
+
+
 def run(cfg: DictConfig) -> dict:
-    path = Path(cfg.checkpoint)
-    c = ckpt.load(path)
-    ecfg = eval_config(cfg, OmegaConf.create(c["config"]))
+    try:
+        path, c = load_checkpoint(cfg)
+        ecfg = eval_config(cfg, OmegaConf.create(c["config"]))
+        if cfg.dataset_root and not Path(str(cfg.dataset_root)).is_dir():
+            raise ConfigError("dataset_root", "the folder of a dataset in the checkpoint's layout", cfg.dataset_root)
+        check_run_config(ecfg)
+        rundir.claim(run_dir_of(cfg), False)
+    except (ConfigError, DataFormatError, rundir.RunDirError) as e:
+        print(f"lxl-eval: error: {e}", file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
     out_dir = run_dir_of(cfg)
     device = pick_device(ecfg.trainer.device)
     tracker = make_tracker(ecfg, True)
@@ -75,9 +104,12 @@ def run(cfg: DictConfig) -> dict:
         preds = predict_split(model, loader, ds.reader, device, progress=bool(ecfg.trainer.progress),
                               autocast_dtype=PRECISIONS[ecfg.trainer.precision])
         tc = ecfg.trainer
+        ev = ecfg.evaluation
         metrics = evaluate_predictions(
             preds, ds.reader, out_dir=out_dir / "predictions",
-            distance_bins=list(tc.distance_bins) if tc.distance_bins else None, tag_key=tc.tag_key or None)
+            distance_bins=list(tc.distance_bins) if tc.distance_bins else None, tag_key=tc.tag_key or None,
+            valid_box_range=tuple(ecfg.grid.pcr) if ev.valid_box_filter else None, exact_iou=bool(ev.exact_iou))
+        metrics[META]["valid_box_filter"] = bool(ev.valid_box_filter)
         print(format_table(metrics))
         write_json_atomic(out_dir / "final_metrics.json",
                           {**metrics, "checkpoint": str(path.resolve()), "split": cfg.split})
@@ -99,6 +131,9 @@ def _hydra_main(cfg: DictConfig):
 
 
 def main() -> None:
+    if "--version" in sys.argv[1:]:
+        print(f"lxl {__version__}")
+        return
     _hydra_main()
 
 

@@ -10,6 +10,26 @@ import tempfile
 from pathlib import Path
 
 
+def current_umask() -> int:
+    """The process's umask (read from /proc where it exists, so that it is never changed, even briefly)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    old = os.umask(0o022)  # no /proc: read it by setting it, and put it back at once
+    os.umask(old)
+    return old
+
+
+def fix_mode(path: str | Path) -> None:
+    """Give a file made by ``tempfile.mkstemp`` (always mode 0600) the mode a plain ``open(path, "w")`` would
+    have: ``0666 & ~umask``, so that colleagues on a shared disk can read what lxl writes."""
+    os.chmod(path, 0o666 & ~current_umask())
+
+
 def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -17,6 +37,7 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
+        fix_mode(tmp)
         os.replace(tmp, path)
     except BaseException:
         try:

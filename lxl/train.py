@@ -18,7 +18,10 @@ import json
 import logging
 import math
 import os
+import signal
 import subprocess
+import sys
+import threading
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -35,19 +38,65 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
+from lxl import __version__
 from lxl import checkpoint as ckpt
+from lxl import rundir
 from lxl.api import config_dir
 from lxl.build import build_model
-from lxl.config import config_hash, flatten, resolved_container
+from lxl.config import ConfigError, check_run_config, config_hash, flatten, resolved_container, resume_mismatch
 from lxl.data.pipeline import build_dataset, ensure_dataset, feature_stats
 from lxl.data.torch_data import Collate
 from lxl.engine import evaluate_predictions, predict_split
+from lxl.errors import DataFormatError
 from lxl.eval import flatten as flatten_metrics
+from lxl.eval import metric_names as mn
 from lxl.io import write_json_atomic
 
 log = logging.getLogger("lxl.train")
 
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+# User mistakes and bad input: reported in one line (exit status 2), never as a traceback.
+USER_ERRORS = (ConfigError, DataFormatError, rundir.RunDirError)
+
+
+class RunInterrupted(BaseException):
+    """SIGINT / SIGTERM reached the run (a BaseException, like KeyboardInterrupt: no handler swallows it)."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)
+
+
+class StopRequest:
+    """Ctrl-C / SIGTERM handling. Inside an optimiser step the stop waits for the step to end (the trainer then
+    saves ``last.pt`` and stops, so ``resume=true`` continues exactly there); anywhere else, and at a second
+    signal, it stops at once (``resume=true`` continues from the last checkpoint)."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.deferred = False
+        self._old: dict = {}
+
+    def install(self) -> StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def uninstall(self) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
+
+    def _handler(self, signum, frame) -> None:
+        first = self.signum is None
+        self.signum = signum
+        if not (self.deferred and first):
+            raise RunInterrupted(signum)
+
+    def check(self) -> None:
+        if self.signum is not None:
+            raise RunInterrupted(self.signum)
 
 
 # ----------------------------------------------------------------------------------------------- helpers ---
@@ -209,15 +258,12 @@ class Trainer:
         self.hash = config_hash(cfg)
         self.ckpt_dir = run_dir / ckpt.CHECKPOINT_DIR
         self.progress = bool(self.tc.progress) and dist.main
+        self.protocol = str(cfg.dataset.kind)
+        self.stop = StopRequest()
 
     # --- setup ----------------------------------------------------------------------------------------------
     def setup(self) -> None:
         cfg = self.cfg
-        for key in ("epochs", "batch_size", "eval_batch_size"):
-            if int(self.tc[key]) < 1:
-                raise ValueError(f"trainer.{key}: expected a positive integer, got {self.tc[key]}")
-        if self.tc.precision not in PRECISIONS:
-            raise ValueError(f"trainer.precision: expected one of {sorted(PRECISIONS)}, got {self.tc.precision!r}")
         torch.manual_seed(int(cfg.seed) + self.dist.rank)
         if self.dist.main:
             ensure_dataset(cfg, progress=self.progress)
@@ -267,12 +313,8 @@ class Trainer:
         if self.dist.main:
             ckpt.save_atomic(self.checkpoint(), self.ckpt_dir / name)
 
-    def restore(self, path: Path) -> None:
-        c = ckpt.load(path, map_location=self.device)
-        if c.get("config_hash") != self.hash:
-            raise ValueError(
-                f"{path}: written by a different configuration (config hash {c.get('config_hash')}, this run "
-                f"{self.hash}); resume with the same overrides or choose another paths.output_dir")
+    def restore(self, c: dict, path: Path) -> None:
+        """Continue from a loaded checkpoint (its configuration was checked by :meth:`resume_point`)."""
         self.model.load_state_dict(c["model"])
         self.opt.load_state_dict(c["optimizer"])
         self.sched.load_state_dict(c["scheduler"])
@@ -306,6 +348,7 @@ class Trainer:
                    initial=s.step_in_epoch, total=self.steps_per_epoch, leave=False)
         t0 = time.perf_counter()
         for batch in bar:
+            self.stop.deferred = True  # a signal now waits for the end of this step
             if self.momentum is not None:
                 self.momentum.apply(s.global_step)
             batch = batch.to(self.device)
@@ -340,6 +383,11 @@ class Trainer:
                                           "train/lr": self.opt.param_groups[0]["lr"]}, step=s.global_step)
             if self.tc.checkpoint_every and s.global_step % int(self.tc.checkpoint_every) == 0:
                 self.save()
+            self.stop.deferred = False
+            if self.stop.signum is not None:  # stop requested during the step: keep it, then stop
+                self.save()
+                bar.close()
+                self.stop.check()
             if self.tc.max_steps and s.global_step >= int(self.tc.max_steps):
                 break
         bar.close()
@@ -353,20 +401,39 @@ class Trainer:
         if breakdowns:
             kw = {"distance_bins": list(self.tc.distance_bins) if self.tc.distance_bins else None,
                   "tag_key": self.tc.tag_key or None}
-        metrics = evaluate_predictions(preds, self.val_set.reader, out_dir=out_dir, **kw)
+        ev = self.cfg.evaluation
+        metrics = evaluate_predictions(preds, self.val_set.reader, out_dir=out_dir,
+                                       valid_box_range=tuple(self.cfg.grid.pcr) if ev.valid_box_filter else None,
+                                       exact_iou=bool(ev.exact_iou), **kw)
         return metrics, preds
+
+    def resume_point(self) -> tuple[Path | None, dict | None]:
+        """The checkpoint to continue (``resume=true``), loaded once and checked against this configuration
+        before anything else is touched (the MLflow run included)."""
+        path = latest_for(self.cfg, self.run_dir) if self.cfg.resume else None
+        if path is None:
+            if self.cfg.resume:
+                log.info("resume=true: no checkpoint under %s yet; starting a new run", self.run_dir)
+            return None, None
+        c = ckpt.load(path, map_location=self.device)
+        if c.get("config_hash") != self.hash:
+            raise resume_mismatch(path, c.get("config_hash"), self.hash)
+        return path, c
 
     def fit(self) -> dict:
         cfg = self.cfg
-        resume_from = latest_for(cfg, self.run_dir) if cfg.resume else None
-        if resume_from is not None and ckpt.load(resume_from).get("config_hash") != self.hash and is_multirun():
-            # a sweep job whose folder holds another configuration's checkpoint (e.g. the sweep file changed)
-            log.warning("%s was written by another configuration; starting this job from scratch", resume_from)
-            resume_from = None
-        self.start_tracking(resume_from)
+        resume_from, resumed = self.resume_point()
+        final_file = self.run_dir / "final_metrics.json"
+        if resumed is not None and final_file.is_file():
+            done = json.loads(final_file.read_text())
+            if done.get("config_hash") == self.hash:  # nothing left to do: leave the finished run as it is
+                log.info("resume=true: %s is a finished run (final_metrics.json); nothing to do", self.run_dir)
+                return {**done, "already_finished": True}
+        self.start_tracking(resumed)
         self.setup()
-        if resume_from is not None:
-            self.restore(resume_from)
+        if resumed is not None:
+            self.restore(resumed, resume_from)
+        del resumed
         self.tracker.log_params(parameter_counts(self.model))
         s = self.state
         epochs = int(self.tc.epochs)
@@ -384,9 +451,9 @@ class Trainer:
             val_every = int(self.tc.val_every)
             if self.dist.main and ((val_every and s.epoch % val_every == 0) or last_epoch):
                 metrics, _ = self.validate()
-                score = float(metrics["entire_area"]["mAP_3d"])
-                summary.update({"EAA_mAP_3d": round(score, 2), "RoI_mAP_3d": round(metrics["roi"]["mAP_3d"], 2)}
-                               if "roi" in metrics else {"mAP_3d": round(score, 2)})
+                score = mn.primary_score(metrics, self.protocol)
+                summary.update({f"{r}/mAP_3d": round(float(metrics[r][mn.map_key(mn.METRIC_3D)]), 2)
+                                for r in mn.PROTOCOL_REGIONS[self.protocol]})
                 self.tracker.log_metrics({f"val/{k}": v for k, v in flatten_metrics(metrics).items()}, step=s.epoch)
                 if score > s.best_metric:
                     s.best_metric, s.best_epoch = score, s.epoch
@@ -399,19 +466,20 @@ class Trainer:
                 log.info("epoch %s", " ".join(f"{k}={v}" for k, v in summary.items()))
         return self.finish(losses=s.history[-1] if s.history else {})
 
-    def start_tracking(self, resume_from: Path | None) -> None:
+    def start_tracking(self, resumed: dict | None) -> None:
         """Open the MLflow run (before anything can fail, so that a failure is recorded): the run of the
         checkpoint being resumed, else a new one with the config as params and the tags."""
         cfg = self.cfg
-        if resume_from is not None:
-            run_id = ckpt.load(resume_from).get("mlflow_run_id")
+        if resumed is not None:
+            run_id = resumed.get("mlflow_run_id")
             if run_id:
                 self.tracker.attach(run_id)
                 return
         tags = {"config_hash": self.hash, "kind": "train", "view_transform": cfg.view_transform.name,
                 "model": cfg.model.name, "seed": cfg.seed, "git_commit": git_commit(),
                 "mlflow.source.git.commit": git_commit(), "dataset": cfg.dataset.kind,
-                "synthetic": cfg.dataset.get("synth") is not None, "run_dir": str(self.run_dir)}
+                "synthetic": cfg.dataset.get("synth") is not None, "run_dir": str(self.run_dir),
+                "valid_box_filter": bool(cfg.evaluation.valid_box_filter)}
         ch = hydra_choices()
         tags["preset"] = ch.get("experiment", "none")
         if cfg.tracking.sweep:
@@ -437,6 +505,7 @@ class Trainer:
             self.model.load_state_dict(ckpt.load(best, map_location=self.device)["model"])
         pred_dir = self.run_dir / "predictions"
         metrics, preds = self.validate(breakdowns=True, out_dir=pred_dir)
+        metrics[mn.META]["valid_box_filter"] = bool(self.cfg.evaluation.valid_box_filter)
         final = {**metrics, "losses": {k: v for k, v in losses.items() if k.startswith("loss/")},
                  "best_epoch": s.best_epoch, "epochs": s.epoch, "steps": s.global_step, "config_hash": self.hash}
         write_json_atomic(self.run_dir / "final_metrics.json", final)
@@ -450,6 +519,7 @@ class Trainer:
         if paths:
             self.tracker.log_artifacts(vis_dir, "vis")
         log.info("final %s", " ".join(f"{r}/mAP_3d={metrics[r]['mAP_3d']:.2f}" for r in metrics if r != "meta"))
+        print(closing_summary(metrics, s.best_epoch, self.run_dir, self.tracker), flush=True)
         return final
 
 
@@ -483,49 +553,109 @@ def parameter_counts(model: torch.nn.Module) -> dict[str, int]:
 
 
 def latest_for(cfg: DictConfig, run_dir: Path) -> Path | None:
-    """The checkpoint to resume: this job's own under a multirun, else the latest under paths.output_dir."""
-    return ckpt.latest_checkpoint(run_dir if is_multirun() else Path(cfg.paths.output_dir))
+    """The checkpoint to resume: the run folder's own ``checkpoints/last.pt`` (a multirun job's folder is its own)."""
+    path = run_dir / ckpt.CHECKPOINT_DIR / ckpt.LAST
+    return path if path.is_file() else None
 
 
 # ---------------------------------------------------------------------------------------------------- app ---
 
 
+def closing_summary(metrics: dict, best_epoch: int, run_dir: Path, tracker) -> str:
+    """What the user reads at the end of ``lxl-train``: the official table, the best epoch, where everything is."""
+    from lxl.eval.report import format_table
+
+    lines = [format_table(metrics), f"best epoch: {best_epoch}", f"run folder: {run_dir}"]
+    if tracker.run_id:
+        lines.append(f"MLflow run: {tracker.run_id}")
+        lines.append(f"MLflow UI:  {tracker.ui_hint()}")
+    return "\n".join(lines)
+
+
+def _one_line(e: BaseException) -> str:
+    return str(e).splitlines()[0] if str(e) else type(e).__name__
+
+
 def run(cfg: DictConfig) -> dict | None:
-    """Train one configuration (the body of the Hydra task)."""
-    device = pick_device(cfg.trainer.device)
-    dist = init_distributed(device.type)
-    run_dir = run_dir_of(cfg)
-    tracker = make_tracker(cfg, dist.main)
+    """Train one configuration (the body of the Hydra task).
+
+    User mistakes (bad configuration values, malformed data, a folder that must not be written) end the command
+    with one line on stderr and exit status 2; under a multirun the job is recorded FAILED and the others go on.
+    SIGINT / SIGTERM mark the run KILLED (exit status 130 / 143); ``resume=true`` continues it.
+    """
     multirun = is_multirun()
+    run_dir = run_dir_of(cfg)
+    dist, tracker, stop = DistInfo(), None, None
     try:
+        check_run_config(cfg)
+        rundir.claim(run_dir, bool(cfg.resume))
+        device = pick_device(cfg.trainer.device)
+        dist = init_distributed(device.type)
+        tracker = make_tracker(cfg, dist.main)
         h = config_hash(cfg)
         if dist.main and cfg.tracking.skip_finished:
             done = tracker.find_finished(h)
             if done is not None:
                 log.info("skipping: run %s already FINISHED with this configuration (hash %s)", done, h)
+                print(f"lxl-train: skipped: MLflow run {done} already FINISHED with this configuration "
+                      f"(config hash {h}); nothing to do", flush=True)
                 return {"skipped": done}
         trainer = Trainer(cfg, run_dir, tracker, dist)
+        stop = trainer.stop.install()
         final = trainer.fit()
         tracker.finish("FINISHED")
         return final
+    except RunInterrupted as e:
+        if tracker is not None:
+            tracker.finish("KILLED")
+        msg = f"lxl-train: interrupted by {e}; the run is marked KILLED; continue it with resume=true " \
+              f"paths.output_dir={cfg.paths.output_dir if not multirun else run_dir}"
+        log.warning(msg)
+        print(msg, file=sys.stderr, flush=True)
+        raise SystemExit(128 + e.signum) from None
     except Exception as e:
-        log.exception("run failed: %s", e)
-        if tracker.run_id is None and dist.main and cfg.tracking.enabled:  # failed before its run was opened
-            try:
-                tracker.start(cfg.get("run_name") or "failed-run", tags={"kind": "train",
-                                                                           "sweep": cfg.tracking.get("sweep")})
-            except Exception:  # noqa: BLE001  (the store itself is unusable: the error is still raised below)
-                log.warning("could not record the failure in MLflow")
-        tracker.finish("FAILED", error=e)
-        if dist.main:
+        user_error = isinstance(e, USER_ERRORS)
+        if user_error:
+            log.error("run failed: %s", e)
+        else:
+            log.exception("run failed: %s", e)
+        record_failure(cfg, tracker, dist, e)
+        if dist.main and not user_error:  # a crash report beside the run (user errors are one line on stderr)
             run_dir.mkdir(parents=True, exist_ok=True)
             (run_dir / "error.txt").write_text(f"{type(e).__name__}: {e}\n")
         if multirun:  # the rest of the sweep goes on
             return {"failed": f"{type(e).__name__}: {e}"}
+        if user_error:
+            print(f"lxl-train: error: {_one_line(e)}", file=sys.stderr, flush=True)
+            raise SystemExit(2) from None
         raise
     finally:
+        if stop is not None:
+            stop.uninstall()
+        rundir.release(run_dir)
         if dist.world > 1 and torch_dist.is_initialized():
             torch_dist.destroy_process_group()
+
+
+def record_failure(cfg: DictConfig, tracker, dist: DistInfo, e: BaseException) -> None:
+    """Mark the run FAILED in MLflow; a run that failed before it was opened is recorded as a new FAILED run
+    (with its sweep tag), so that no job of a sweep goes missing."""
+    if not dist.main or not cfg.tracking.enabled or isinstance(e, rundir.RunDirError):
+        return
+    try:
+        if tracker is None or tracker.run_id is None:
+            from lxl.track.mlflow import Tracker
+
+            tracker = tracker if tracker is not None and hasattr(tracker, "client") else Tracker(
+                cfg.tracking.uri, cfg.tracking.experiment, cfg.tracking.artifact_location)
+            tags = {"kind": "train", "config_hash": config_hash(cfg), "run_dir": str(run_dir_of(cfg))}
+            if cfg.tracking.get("sweep"):
+                tags["sweep"] = cfg.tracking.sweep
+            tracker.start(cfg.get("run_name") or default_run_name(cfg), tags=tags,
+                          parent_run_id=cfg.tracking.get("parent_run_id"))
+        tracker.finish("FAILED", error=e)
+    except Exception:  # noqa: BLE001  (the store itself is unusable: the error is still reported)
+        log.warning("could not record the failure in MLflow")
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="train")
@@ -534,6 +664,9 @@ def _hydra_main(cfg: DictConfig):
 
 
 def main() -> None:
+    if "--version" in sys.argv[1:]:
+        print(f"lxl {__version__}")
+        return
     _hydra_main()
 
 

@@ -1,7 +1,9 @@
 # MLflow with an explicit sqlite store and artifact location under the command's output folder.
 enabled: true
-uri: sqlite:///${lxl.abspath:${paths.output_dir}}/mlflow.db
-artifact_location: file://${lxl.abspath:${paths.output_dir}}/mlartifacts
+# One store for every command by default (single runs, sweeps, lxl-eval), so that they compare in one MLflow UI:
+# $LXL_TRACKING_URI if set (e.g. http://127.0.0.1:5000 of a running `mlflow server`), else <paths.root>/mlflow.db.
+uri: ${lxl.tracking_uri:${paths.root}}
+artifact_location: file://${lxl.abspath:${paths.root}}/mlartifacts
 experiment: lxl
 parent_run_id: null   # set by lxl-sweep: runs of a sweep are grouped under one parent run
 sweep: null           # the sweep file's stem, as a tag

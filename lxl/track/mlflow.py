@@ -7,6 +7,8 @@ are logged in batches (one ``log_batch`` call costs about as much as one ``log_m
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import logging
 import time
 import traceback
@@ -18,27 +20,48 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 log = logging.getLogger(__name__)
+# MLflow announces its sqlite migrations at INFO on stderr ("Creating initial MLflow database tables..."): keep
+# stderr for what the user must read.
+for _name in ("mlflow.store.db.utils", "alembic.runtime.migration"):
+    logging.getLogger(_name).setLevel(logging.WARNING)
 
 MAX_PARAM_LEN = 6000
 BATCH = 100  # mlflow's limit of params per log_batch call
 
 
+@contextlib.contextmanager
+def _store_lock(uri: str):
+    """An exclusive file lock beside a sqlite store (``<db>.lock``), held while the store is created: the first
+    process runs MLflow's migrations and creates the experiment, the others wait and then find both. Works
+    across any launcher's processes (joblib, submitit, torchrun) on one machine or a shared POSIX disk."""
+    if not uri.startswith("sqlite:///"):
+        yield
+        return
+    db = Path(uri[len("sqlite:///"):])
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.with_name(db.name + ".lock"), "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def ensure_store(uri: str, experiment: str, artifact_location: str) -> str:
     """Create the sqlite DB (migrations run once) and the experiment if needed; returns the experiment id.
 
-    Call it in the parent process before parallel jobs start: two processes migrating one fresh DB at once can
-    break it (see ../shared/notes/STACK.md).
+    Safe when many jobs start at once: creation happens under a file lock (two processes migrating one fresh
+    sqlite DB at once make alembic fail in one of them).
     """
-    if uri.startswith("sqlite:///"):
-        Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
-    client = MlflowClient(tracking_uri=uri)
-    exp = client.get_experiment_by_name(experiment)
-    if exp is not None:
-        return exp.experiment_id
-    try:
-        return client.create_experiment(experiment, artifact_location=artifact_location)
-    except MlflowException:  # created concurrently by another process
-        return client.get_experiment_by_name(experiment).experiment_id
+    with _store_lock(uri):
+        client = MlflowClient(tracking_uri=uri)
+        exp = client.get_experiment_by_name(experiment)
+        if exp is not None:
+            return exp.experiment_id
+        try:
+            return client.create_experiment(experiment, artifact_location=artifact_location)
+        except MlflowException:  # created concurrently by a process on another machine (no shared lock)
+            return client.get_experiment_by_name(experiment).experiment_id
 
 
 class Tracker:
@@ -50,8 +73,8 @@ class Tracker:
 
     def __init__(self, uri: str, experiment: str, artifact_location: str) -> None:
         self.uri = uri
+        self.experiment_id = ensure_store(uri, experiment, artifact_location)  # first: creates the store
         self.client = MlflowClient(tracking_uri=uri)
-        self.experiment_id = ensure_store(uri, experiment, artifact_location)
         self.run_id: str | None = None
 
     # --- runs ---------------------------------------------------------------------------------------------
@@ -75,6 +98,14 @@ class Tracker:
             text = "".join(traceback.format_exception(type(error), error, error.__traceback__))
             self.set_tags({"error": f"{type(error).__name__}: {error}"[:5000], "error_traceback": text[-5000:]})
         self.client.set_terminated(self.run_id, status=status)
+
+    def ui_hint(self) -> str:
+        """Where to see this run in the MLflow UI: the experiment's runs table (and how to serve a sqlite store)."""
+        page = f"#/experiments/{self.experiment_id}"
+        if self.uri.startswith(("http://", "https://")):
+            return f"{self.uri.rstrip('/')}/{page}"
+        return (f"mlflow server --backend-store-uri {self.uri} --workers 1 --host 127.0.0.1 --port 5000, "
+                f"then open http://127.0.0.1:5000/{page}")
 
     # --- logging --------------------------------------------------------------------------------------------
     def log_params(self, params: Mapping[str, object]) -> None:

@@ -24,7 +24,8 @@ def train(args, env, timeout=600, check=True):
 
 
 def smoke_args(out, data, *extra):
-    return ["experiment=smoke", f"paths.output_dir={out}", f"paths.data_dir={data}", *extra]
+    # paths.root: where the MLflow store lives (by default one store, outputs/mlflow.db, for every command)
+    return ["experiment=smoke", f"paths.root={out}", f"paths.output_dir={out}", f"paths.data_dir={data}", *extra]
 
 
 def uri(out):
@@ -121,17 +122,17 @@ def test_resume_after_sigkill_is_exact(smoke_run, tmp_path, smoke_data, lxl_env)
 
 def test_resume_refuses_another_configuration(smoke_run, lxl_env, smoke_data):
     p = train(smoke_args(smoke_run, smoke_data, "resume=true", "seed=5"), lxl_env, check=False)
-    assert p.returncode != 0 and "written by a different configuration" in (p.stdout + p.stderr)
+    assert p.returncode == 2 and "resume=true: expected the configuration that wrote" in p.stderr
 
 
 def test_a_failing_run_is_recorded_failed(tmp_path, lxl_env, smoke_data):
     out = tmp_path / "fail"
     p = train(smoke_args(out, smoke_data, "dataset.synth=null", "dataset.image_size=[1936,1216]",
                          f"dataset.root={tmp_path}/nowhere"), lxl_env, check=False)
-    assert p.returncode != 0
+    assert p.returncode == 2
     runs = runs_of_experiment(uri(out), "lxl")
     assert len(runs) == 1 and runs[0].info.status == "FAILED"
-    assert "FileNotFoundError" in runs[0].data.tags["error"] and "nowhere" in runs[0].data.tags["error"]
+    assert "ConfigError" in runs[0].data.tags["error"] and "nowhere" in runs[0].data.tags["error"]
 
 
 def test_multirun_goes_on_after_a_failing_job(tmp_path, lxl_env, smoke_data):
@@ -167,7 +168,8 @@ def test_ddp_two_ranks(tmp_path, lxl_env, smoke_data):
 def test_lxl_eval_reproduces_the_final_metrics(smoke_run, tmp_path, lxl_env):
     out = tmp_path / "eval"
     p = subprocess.run([PY, "-m", "lxl.evaluate", f"checkpoint={smoke_run}/checkpoints/best.pt",
-                        f"paths.output_dir={out}"], env=lxl_env, capture_output=True, text=True, timeout=600)
+                        f"paths.output_dir={out}", f"paths.root={out}"], env=lxl_env, capture_output=True, text=True,
+                       timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     assert "entire_area" in p.stdout or "Entire" in p.stdout  # the official table is printed
     a = json.loads((smoke_run / "final_metrics.json").read_text())
@@ -181,7 +183,26 @@ def test_lxl_eval_reproduces_the_final_metrics(smoke_run, tmp_path, lxl_env):
     assert "final/entire_area/mAP_3d" in runs[0].data.metrics
 
 
-def test_lxl_eval_on_a_missing_checkpoint_is_clear(tmp_path, lxl_env):
-    p = subprocess.run([PY, "-m", "lxl.evaluate", f"checkpoint={tmp_path}/nope.pt", f"paths.output_dir={tmp_path}"],
+@pytest.mark.parametrize("arg,needle", [(None, "checkpoint: expected the path of a checkpoint"),
+                                        ("checkpoint={tmp}/nope.pt", "nope.pt: no such checkpoint"),
+                                        ("checkpoint={tmp}", "an existing checkpoint file"),
+                                        ("checkpoint={tmp}/junk.pt", "an lxl checkpoint")])
+def test_lxl_eval_checkpoint_mistakes_are_one_line(tmp_path, lxl_env, arg, needle):
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    args = [arg.format(tmp=tmp_path)] if arg else []
+    p = subprocess.run([PY, "-m", "lxl.evaluate", *args, f"paths.output_dir={tmp_path}/out", f"paths.root={tmp_path}"],
                        env=lxl_env, capture_output=True, text=True, timeout=120)
-    assert p.returncode != 0 and "nope.pt: no such checkpoint" in p.stderr
+    lines = [x for x in p.stderr.splitlines() if x.strip()]
+    assert p.returncode == 2 and len(lines) == 1 and needle in lines[0], p.stderr
+    assert "Traceback" not in p.stdout + p.stderr
+
+
+def test_version_and_help_name_lxl(lxl_env):
+    from lxl import __version__
+
+    for mod in ("lxl.train", "lxl.evaluate"):
+        p = subprocess.run([PY, "-m", mod, "--version"], env=lxl_env, capture_output=True, text=True, timeout=60)
+        assert p.returncode == 0 and p.stdout.strip() == f"lxl {__version__}"
+    p = subprocess.run([PY, "-m", "lxl.train", "--help"], env=lxl_env, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and "lxl-train" in p.stdout and f"lxl {__version__}" in p.stdout
+    assert "powered by Hydra" not in p.stdout
