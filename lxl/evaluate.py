@@ -21,12 +21,12 @@ from lxl import checkpoint as ckpt
 from lxl.api import config_dir
 from lxl.build import build_model
 from lxl.config import ConfigError, check_run_config, flatten, resolved_container
-from lxl.errors import DataFormatError
-from lxl.eval.metric_names import META
 from lxl.data.pipeline import build_dataset, feature_stats
 from lxl.data.torch_data import Collate
 from lxl.engine import evaluate_predictions, predict_split
+from lxl.errors import DataFormatError
 from lxl.eval import flatten as flatten_metrics
+from lxl.eval.metric_names import META
 from lxl.eval.report import format_table
 from lxl.io import write_json_atomic
 from lxl.train import PRECISIONS, git_commit, make_tracker, pick_device, run_dir_of, visualise

@@ -38,9 +38,8 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
-from lxl import __version__
+from lxl import __version__, rundir
 from lxl import checkpoint as ckpt
-from lxl import rundir
 from lxl.api import config_dir
 from lxl.build import build_model
 from lxl.config import ConfigError, check_run_config, config_hash, flatten, resolved_container, resume_mismatch
@@ -421,7 +420,6 @@ class Trainer:
         return path, c
 
     def fit(self) -> dict:
-        cfg = self.cfg
         resume_from, resumed = self.resume_point()
         final_file = self.run_dir / "final_metrics.json"
         if resumed is not None and final_file.is_file():
