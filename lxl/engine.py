@@ -12,7 +12,13 @@ from tqdm import tqdm
 from lxl.data.kitti import parse_label_file
 from lxl.data.readers import KittiLayoutDataset, read_image_size
 from lxl.eval import evaluate_labels
-from lxl.eval.export import FramePredictions, export_predictions, predictions_to_labels, valid_box_mask
+from lxl.eval import metric_names as mn
+from lxl.eval.export import (
+    FramePredictions,
+    export_predictions,
+    filter_valid_predictions,
+    predictions_to_labels,
+)
 from lxl.model import Detector
 from lxl.types import Batch
 
@@ -52,15 +58,6 @@ def ground_truth(reader: KittiLayoutDataset, frame_ids: Iterable[str]):
     return {fid: parse_label_file(reader.label_path(fid)) for fid in frame_ids}
 
 
-def keep_valid(p: FramePredictions, pcr: Sequence[float]) -> FramePredictions:
-    """The predictions of a frame that pass LXL's ``convert_valid_bboxes`` filter."""
-    if len(p.scores) == 0 or p.image_size is None:
-        return p
-    keep = valid_box_mask(p.boxes, p.img_T_cam, p.cam_T_radar, p.image_size, pcd_range=pcr)
-    return FramePredictions(p.boxes[keep], p.scores[keep], [n for n, k in zip(p.names, keep) if k], p.img_T_cam,
-                            p.cam_T_radar, p.image_size)
-
-
 def evaluate_predictions(
     preds: dict[str, FramePredictions],
     reader: KittiLayoutDataset,
@@ -87,7 +84,7 @@ def evaluate_predictions(
     for fid in ids:  # frames without detections still count
         preds.setdefault(fid, FramePredictions(np.zeros((0, 7)), np.zeros(0), [], np.eye(3, 4), np.eye(4), None))
     if valid_box_range is not None:
-        preds = {fid: keep_valid(p, valid_box_range) for fid, p in preds.items()}
+        preds = {fid: filter_valid_predictions(p, valid_box_range) for fid, p in preds.items()}
     if out_dir is not None:
         export_predictions(out_dir, preds, dataset=reader.spec.name, frame_ids=ids)
     labels = {fid: predictions_to_labels(p) for fid, p in preds.items()}
@@ -97,4 +94,4 @@ def evaluate_predictions(
 
         tags = {fid: read_tags(reader.tags_path(fid)) for fid in ids}
     return evaluate_labels(ground_truth(reader, ids), labels, protocol=protocol, distance_bins=distance_bins,
-                           tags=tags, tag_key=tag_key)
+                           tags=tags, tag_key=tag_key, iou=mn.IOU_EXACT if exact_iou else mn.IOU_OFFICIAL)
