@@ -15,6 +15,15 @@ realistic label sets, runs the devkit on them and stores what it computes:
   empty frames, a ground-truth frame without a prediction file, score ties, duplicates, the KITTI names
   ``Van`` / ``Person_sitting`` that the devkit ignores for Car / Pedestrian);
   ``vod_single/{gt,pred}``: a class with a single ground-truth object (the low-count threshold quirk);
+* ``vod_dontcare/{gt,pred}``: KITTI ``DontCare`` lines in their standard form
+  (``DontCare -1 -1 -10 x1 y1 x2 y2 -1 -1 -1 -1000 -1000 -1000 -10``) in the ground truth (15 and 16 columns,
+  first line of a file, several per frame, covering false positives fully or partly, covering a matched
+  detection) and in prediction files (with a score: small ones over a ground truth, which the devkit treats
+  as an ignored detection that absorbs it in the 2-D metric; tall ones, absorbing only in the corridor
+  region where their -1000 location is outside it);
+* ``vod_self/{gt,pred}``: the ground truth evaluated against itself (every object copied bit for bit into
+  the prediction file with a distinct score, rotated boxes, well separated): the devkit's float32 IoU
+  misses many of these copies (the known "GT against itself is not 100" quirk), an exact IoU gives 100;
 * ``tj4d_mixed/{gt,pred}``: TJ4DRadSet-like frames (6-digit ids, objects up to 90 m, exactly 50 / 70 m);
 * ``goldens.json``: for each VoD set and both devkit versions, the official ``Evaluation.evaluate`` dict and
   the 41-sample precision / recall / AOS curves of every (region, class, metric) from ``eval_class``; for
@@ -121,6 +130,20 @@ class Obj:
         if self.score is not None:
             f.append(f"{float(self.score):.10g}")
         return " ".join(f)
+
+
+class DontCare:
+    """A KITTI ignored region, written in the standard form (the devkit reads its image box only)."""
+
+    name = "DontCare"
+
+    def __init__(self, bbox, score=None, trailing=None):
+        self.bbox, self.score, self.trailing = np.asarray(bbox, float), score, trailing
+
+    def line(self, shift_ry: float = 0.0) -> str:  # shift_ry: never applied (rotation_y stays -10)
+        box = " ".join(f"{float(v):.10g}" for v in self.bbox)
+        extra = self.trailing if self.score is None else f"{float(self.score):.10g}"
+        return f"DontCare -1 -1 -10 {box} -1 -1 -1 -1000 -1000 -1000 -10" + ("" if extra is None else f" {extra}")
 
 
 def perturb(rng, o: Obj, scale=1.0, name=None, score=None) -> Obj:
@@ -237,6 +260,117 @@ def vod_single(rng):
         dts = [perturb(rng, g, scale=0.1) for g in gts]
         for d in dts:
             d.ry = exact_shift_ry(d.ry)
+        frames[fid] = (gts, dts)
+    return frames
+
+
+def _around(box, grow):
+    """An image box enlarged by ``grow`` pixels on every side."""
+    return np.asarray(box, float) + np.array([-grow, -grow, grow, grow])
+
+
+def vod_dontcare(rng, n_frames=48):
+    """Frames with DontCare lines in the ground truth and in the predictions (see the module docstring)."""
+    classes = ["Car"] * 4 + ["Pedestrian"] * 3 + ["Cyclist"] * 3 + ["rider", "truck"]
+    evaluated = ("Car", "Pedestrian", "Cyclist")
+    frames = {}
+    for f in range(n_frames):
+        fid = f"{f * 5 + 1:05d}"
+        kind = f % 8
+        gts = [random_object(rng, classes[int(rng.integers(len(classes)))], far=35.0, x_range=8.0)
+               for _ in range(int(rng.integers(2, 7)))]
+        dts, det_of = [], {}
+        for g in gts:
+            if rng.random() < 0.8:
+                d = perturb(rng, g, scale=float(rng.choice([0.2, 0.5, 1.0])))
+                d.bbox = g.bbox + rng.normal(0, 2.0, 4)  # a good 2-D box: a 2-D true positive
+                det_of[id(g)] = d
+                dts.append(d)
+        fps = []
+        for _ in range(int(rng.integers(1, 4))):  # false positives, some of them under DontCare regions below
+            d = random_object(rng, evaluated[int(rng.integers(3))], far=35.0)
+            d.score = float(rng.uniform(0.3, 0.95))
+            d.bbox[3] = max(d.bbox[3], d.bbox[1] + 60.0)  # tall enough to be a valid detection
+            fps.append(d)
+        dts += fps
+        fp = fps[-1]
+        valid = [g for g in gts if g.name in evaluated and g.bbox[3] - g.bbox[1] > 40]
+        if kind == 0:  # a region around a false positive (forgiven in 2-D), first line of the file
+            gts.insert(0, DontCare(_around(fp.bbox, 5.0)))
+        elif kind == 1:  # regions covering part of false positives: intersection / detection area 0.6
+            for d in fps[-2:]:
+                x1, y1, x2, y2 = d.bbox
+                gts.append(DontCare([x1 + 0.4 * (x2 - x1), y1 - 3.0, x2 + 3.0, y2 + 3.0]))
+        elif kind == 2:  # several overlapping regions over the same false positive (forgiven once)
+            gts += [DontCare(_around(fp.bbox, grow)) for grow in (2.0, 10.0, 30.0)]
+        elif kind == 3 and valid:  # a small DontCare *prediction* over a valid object: an ignored detection
+            g = valid[0]
+            g.bbox = np.array([g.bbox[0], 500.0, g.bbox[0] + 60.0, 542.0])  # 42 px high: still valid
+            if id(g) in det_of:
+                det_of[id(g)].bbox = g.bbox + np.array([1.0, 0.5, -1.0, 0.5])
+            dts.append(DontCare([g.bbox[0] + 0.5, 501.0, g.bbox[0] + 59.5, 540.5], score=0.99))  # 39.5 px
+        elif kind == 4:  # a tall DontCare prediction over an object in the corridor: ignored there (x = -1000)
+            g = random_object(rng, evaluated[f % 3], far=20.0)
+            g.loc[0] = float(rng.uniform(-3.0, 3.0))
+            g.bbox = image_box(g.loc, g.dims, g.ry)
+            g.bbox[3] = max(g.bbox[3], g.bbox[1] + 50.0)
+            gts.append(g)
+            dc_score = float(rng.uniform(0.5, 1.0))
+            dts.append(DontCare(_around(g.bbox, 1.0), score=dc_score))
+            if f % 16 == 4:  # also detected, with a lower score than the DontCare line
+                d = perturb(rng, g, scale=0.2, score=dc_score / 2)
+                d.bbox = g.bbox + np.array([0.5, 0.5, -0.5, -0.5])
+                dts.append(d)
+        elif kind == 5:  # the same region in both files; a region over a matched detection
+            box = _around(fp.bbox, 4.0)
+            gts.append(DontCare(box))
+            dts.append(DontCare(box, score=0.5))
+            if det_of:
+                gts.append(DontCare(_around(next(iter(det_of.values())).bbox, 3.0)))
+        elif kind == 6:  # a small harmless DontCare prediction (over nothing), first line of the file
+            dts.insert(0, DontCare([10.0, 10.0, 40.0, 30.0], score=0.7))
+        elif kind == 7:  # only DontCare regions in the ground truth, false positives inside them
+            gts = [DontCare(_around(d.bbox, 8.0)) for d in fps]
+            dts = list(fps)
+        for d in dts:
+            if isinstance(d, Obj):
+                d.ry = exact_shift_ry(d.ry)
+                d.alpha = d.ry - math.atan2(d.loc[0], d.loc[2])
+        if f % 4 == 1:  # VoD-style ground truth with a 16th column on every line
+            for g in gts:
+                if isinstance(g, DontCare):
+                    g.trailing = "1"
+                else:
+                    g.score = 1.0
+        frames[fid] = (gts, dts)
+    return frames
+
+
+def vod_self(rng, n_frames=80):
+    """Ground truth copied into the predictions (distinct scores): rotated boxes on separated slots."""
+    corridor = [(x, z) for x in (-3.0, 3.0) for z in (6.0, 12.0, 18.0, 24.0)]
+    outside = [(x, z) for x in (-8.5, 8.5) for z in (14.0, 20.0, 26.0)]
+    slots = corridor + outside
+    frames = {}
+    for f in range(n_frames):
+        fid = f"{f * 3:05d}"
+        gts = []
+        for k in rng.choice(len(slots), size=6, replace=False):
+            name = ("Car", "Pedestrian", "Cyclist")[int(rng.integers(3))]
+            g = random_object(rng, name)
+            x, z = slots[int(k)]
+            g.loc[0], g.loc[2] = x + rng.uniform(-0.1, 0.1), z + rng.uniform(-0.1, 0.1)
+            g.ry = float(rng.uniform(-math.pi, math.pi))
+            while abs(math.sin(2 * g.ry)) < 0.05:  # rotated: not (nearly) axis-aligned
+                g.ry = float(rng.uniform(-math.pi, math.pi))
+            g.bbox = image_box(g.loc, g.dims, g.ry)
+            g.alpha = g.ry - math.atan2(g.loc[0], g.loc[2])
+            gts.append(g)
+        dts = []
+        for g in gts:
+            d = Obj(g.name, g.loc.copy(), g.dims.copy(), g.ry, occluded=g.occluded, bbox=g.bbox.copy(),
+                    alpha=g.alpha, score=float(rng.uniform(0.05, 1.0)))
+            dts.append(d)
         frames[fid] = (gts, dts)
     return frames
 
@@ -456,6 +590,22 @@ def main() -> None:
 
     goldens["thresholds"] = threshold_cases(rng)
     iou_pairs(rng, out / "iou_pairs.npz")
+
+    # Later sets draw from their own generators, so that adding them left the sets above unchanged.
+    dc = vod_dontcare(np.random.default_rng(args.seed + 1))
+    shutil.rmtree(out / "vod_dontcare", ignore_errors=True)
+    write_set(out / "vod_dontcare", dc)
+    print("vod_dontcare:", len(dc), "frames,", sum(isinstance(g, DontCare) for gs, _ in dc.values() for g in gs),
+          "DontCare ground-truth lines,", sum(isinstance(d, DontCare) for _, ds in dc.values() for d in ds),
+          "DontCare prediction lines")
+    goldens["vod_dontcare"] = run_vod(out / "vod_dontcare")
+
+    own = vod_self(np.random.default_rng(args.seed + 2))
+    shutil.rmtree(out / "vod_self", ignore_errors=True)
+    write_set(out / "vod_self", own)
+    goldens["vod_self"] = run_vod(out / "vod_self")
+    print("vod_self: official (head) entire_area", {k: round(v, 4) for k, v in
+                                                   goldens["vod_self"]["head"]["official"]["entire_area"].items()})
     (out / "goldens.json").write_text(json.dumps(goldens, separators=(",", ":")) + "\n")
     print("wrote", out / "goldens.json")
 

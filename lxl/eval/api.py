@@ -4,6 +4,8 @@ Both return the same dict (layout in :mod:`lxl.eval.metric_names`): one entry pe
 of every evaluated class and metric and their mean, plus a ``meta`` entry. The frames evaluated are the
 prediction files (as the official VoD tool does); ground-truth frames without a prediction are reported
 with a :class:`MissingPredictionsWarning` (an error with ``strict=True``), their numbers kept official.
+Given ``frames`` (a split file or ids), only the prediction files of those frames are evaluated, and those
+of its frames without a prediction are the ones reported.
 """
 
 from __future__ import annotations
@@ -88,8 +90,10 @@ def evaluate(
             ``rotation_y`` and image box inside the IoU); the default is the devkit's current HEAD.
         classes: subset of the protocol's classes (default all: vod Car, Pedestrian, Cyclist; tj4d Car,
             Pedestrian, Cyclist, Truck).
-        frames: the ground-truth frames expected to have predictions (a split file ``ImageSets/val.txt`` or a
-            list of ids); default every ``*.txt`` in ``gt_dir``. Only used for the missing-frame report.
+        frames: the frames to evaluate, a split file (``ImageSets/val.txt``, one integer id a line) or a list
+            of ids: only their prediction files are evaluated (other files in ``pred_dir`` are left out, counted
+            in ``meta``), and each of them should have one (reported as missing otherwise). Default: every
+            prediction file is evaluated, and every ``*.txt`` in ``gt_dir`` should have one.
         with_2d: also compute the 2-D image-box AP and AOS (``<cls>_2d``, ``<cls>_aos``).
         curves: if a dict is given it is filled with the :class:`~lxl.eval.core.Curve` of every
             ``(region, class, metric)``.
@@ -124,6 +128,10 @@ def evaluate(
         expected = [str(f) for f in frames]
     else:
         expected = list_frame_ids(gt_dir)
+    n_pred_files = len(pred_ids)
+    if frames is not None:
+        listed = set(expected)
+        pred_ids = [f for f in pred_ids if f in listed]
     preds = {fid: parse_label_file(pred_dir / f"{fid}.txt", require_score=True) for fid in pred_ids}
     gts = {fid: parse_label_file(gt_dir / f"{fid}.txt") for fid in pred_ids}
     if isinstance(tags, (str, Path)):
@@ -134,6 +142,7 @@ def evaluate(
     return _evaluate(
         gts, preds, pred_ids, expected, proto, recall_points, distance_bins, tags, tag_key, strict,
         legacy_vod_tudelft_103, classes, with_2d, curves, where=str(pred_dir), iou=iou,
+        restricted=frames is not None, n_outside=n_pred_files - len(pred_ids),
     )
 
 
@@ -155,12 +164,17 @@ def evaluate_labels(
 ) -> dict:
     """:func:`evaluate` on in-memory labels: ``{frame id: KittiLabels}`` for ground truth and predictions.
 
-    The evaluated frames are the keys of ``pred`` (sorted, as the folder variant sorts file names); each needs
-    a ground-truth entry, and every non-empty prediction needs scores. ``frames`` (default: the keys of
-    ``gt``) are the frames expected to have predictions. Other arguments as :func:`evaluate`.
+    The evaluated frames are the keys of ``pred`` (sorted, as the folder variant sorts file names), or, given
+    ``frames``, those of them listed there; each needs a ground-truth entry, and every non-empty prediction
+    needs scores. The frames expected to have predictions are ``frames`` (default: the keys of ``gt``). Other
+    arguments as :func:`evaluate`.
     """
     proto = get_protocol(protocol)
     pred_ids = sorted(str(k) for k in pred)
+    n_pred = len(pred_ids)
+    if frames is not None:
+        listed = {str(f) for f in frames}
+        pred_ids = [f for f in pred_ids if f in listed]
     pred = {str(k): v for k, v in pred.items()}
     gt = {str(k): v for k, v in gt.items()}
     for fid in pred_ids:
@@ -173,6 +187,7 @@ def evaluate_labels(
     return _evaluate(
         gt, pred, pred_ids, expected, proto, recall_points, distance_bins, tags, tag_key, strict,
         legacy_vod_tudelft_103, classes, with_2d, curves, where="predictions", iou=iou,
+        restricted=frames is not None, n_outside=n_pred - len(pred_ids),
     )
 
 
@@ -225,6 +240,8 @@ def _evaluate(
     curves: dict | None,
     where: str,
     iou: str = mn.IOU_OFFICIAL,
+    restricted: bool = False,
+    n_outside: int = 0,
 ) -> dict:
     if iou not in mn.IOU_MODES:
         raise ValueError(f"iou: expected one of {list(mn.IOU_MODES)}, got {iou!r}")
@@ -235,13 +252,17 @@ def _evaluate(
     ap_name = _resolve_ap(proto, recall_points)
     ap_fn = AP_FUNCTIONS[ap_name]
     if not frame_ids:
+        if restricted:
+            raise DataFormatError(where, "prediction files", "at least one <id>.txt of a listed frame (split)",
+                                  f"none of the {len(expected)} listed frames")
         raise DataFormatError(where, "prediction files", "at least one <id>.txt (one per evaluated frame)", "none")
     have = set(frame_ids)
     missing = sorted(f for f in set(expected) if f not in have)
     if missing:
-        what = f"{len(missing)} of {len(expected)} ground-truth frames have no prediction file"
+        whose = "listed (split) frames" if restricted else "ground-truth frames"
+        what = f"{len(missing)} of {len(expected)} {whose} have no prediction file"
         if strict:
-            raise DataFormatError(where, "prediction files", "one per ground-truth frame (strict mode)",
+            raise DataFormatError(where, "prediction files", f"one per {whose[:-1]} (strict mode)",
                                   f"{what}: {_describe_ids(missing)}")
         warnings.warn(
             f"{what} and are NOT evaluated (the official tool drops them silently; write an empty file for a "
@@ -301,6 +322,8 @@ def _evaluate(
         mn.META_AP_FORMULA_DESCRIPTION: mn.AP_FORMULA_DESCRIPTIONS[ap_name],
         mn.META_FRAMES: len(frame_ids),
         mn.META_MISSING_PREDICTIONS: missing,
+        mn.META_LISTED_FRAMES: len(expected) if restricted else None,
+        mn.META_PREDICTIONS_NOT_LISTED: int(n_outside),
         mn.META_LEGACY_103: bool(legacy_103),
         mn.META_IOU: iou,
         mn.META_IOU_DESCRIPTION: mn.IOU_DESCRIPTIONS[iou],

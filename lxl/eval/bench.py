@@ -1,18 +1,24 @@
 """Evaluation speed on a View-of-Delft-sized validation set.
 
-    python -m lxl.eval.bench [--frames 1296] [--gt 20] [--dets 50] [--repeat 3] [--disk]
+    python -m lxl.eval.bench [--frames 1296] [--gt 20] [--dets 50] [--repeat 3] [--disk] [--iou exact]
 
 Generates a seeded random set (radar-frame boxes turned into KITTI labels with :mod:`lxl.eval.export`),
 evaluates it with the VoD protocol (both regions, Car / Pedestrian / Cyclist, 3-D and BEV) ``--repeat``
-times and prints the median wall time. ``--disk`` writes the label files to a temporary folder and times
-:func:`lxl.eval.evaluate` on them (parsing included) instead of the in-memory :func:`lxl.eval.evaluate_labels`.
+times and prints the median wall time.
+
+* default: the in-memory :func:`lxl.eval.evaluate_labels`, timed inside this process;
+* ``--disk``: the label files are written to a temporary folder and the *whole* ``lxl-kitti-eval`` process is
+  timed (``python -m lxl.eval.cli --gt ... --pred ... --quiet``, started ``--repeat`` times): interpreter
+  start, imports, parsing, evaluation and exit -- what a user waits for.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -22,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from lxl.data.kitti import KittiLabels, format_label_line
-from lxl.eval.api import evaluate, evaluate_labels
+from lxl.eval import metric_names as mn
+from lxl.eval.api import evaluate_labels
 from lxl.eval.export import FramePredictions, frame_filename, predictions_to_labels
 
 # A View-of-Delft-like calibration: P2 of the dataset, radar 0.5 m below the camera, axes swapped.
@@ -86,6 +93,25 @@ def write_label_dir(folder: Path, labels: dict[str, KittiLabels]) -> None:
         (folder / f"{fid}.txt").write_text("".join(line + "\n" for line in lines))
 
 
+def time_cli(gt_dir: Path, pred_dir: Path, out: Path, repeat: int = 3, iou: str = mn.IOU_OFFICIAL,
+             ) -> tuple[list[float], dict]:
+    """Wall time of ``repeat`` whole ``python -m lxl.eval.cli`` processes on the folders, and the result.
+
+    Raises:
+        RuntimeError: a run exits with a non-zero status (its stderr is included).
+    """
+    cmd = [sys.executable, "-m", "lxl.eval.cli", "--gt", str(gt_dir), "--pred", str(pred_dir), "--protocol", "vod",
+           "--quiet", "--out", str(out), "--iou", iou]
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        times.append(time.perf_counter() - t)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} exited with {proc.returncode}: {proc.stderr.strip()}")
+    return times, json.loads(out.read_text())
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m lxl.eval.bench", description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=1296)
@@ -93,30 +119,37 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dets", type=int, default=50, help="detections per frame (about)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--disk", action="store_true", help="time evaluate() on written files (parsing included)")
+    ap.add_argument("--disk", action="store_true",
+                    help="time the whole lxl-kitti-eval process on written files (start-up, imports and parsing "
+                         "included)")
+    ap.add_argument("--iou", choices=list(mn.IOU_MODES), default=mn.IOU_OFFICIAL)
     args = ap.parse_args(argv)
+    if args.repeat < 1:
+        ap.error("--repeat must be at least 1")
     t0 = time.perf_counter()
     gt, pred = make_vod_like_set(args.frames, args.gt, args.dets, args.seed)
     n_gt = sum(len(v) for v in gt.values())
     n_dt = sum(len(v) for v in pred.values())
     print(f"generated {args.frames} frames, {n_gt} ground-truth objects, {n_dt} detections "
           f"in {time.perf_counter() - t0:.1f} s")
-    times = []
     with tempfile.TemporaryDirectory() as tmp:
         if args.disk:
             write_label_dir(Path(tmp) / "gt", gt)
             write_label_dir(Path(tmp) / "pred", pred)
-        for _ in range(args.repeat):
-            t = time.perf_counter()
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                if args.disk:
-                    res = evaluate(Path(tmp) / "gt", Path(tmp) / "pred", "vod")
-                else:
-                    res = evaluate_labels(gt, pred, "vod")
-            times.append(time.perf_counter() - t)
-    what = "evaluate (from disk)" if args.disk else "evaluate_labels (in memory)"
-    print(f"{what}: runs {', '.join(f'{t:.2f}' for t in times)} s; median {statistics.median(times):.2f} s")
+            times, res = time_cli(Path(tmp) / "gt", Path(tmp) / "pred", Path(tmp) / "result.json", args.repeat,
+                                  args.iou)
+            what = "lxl-kitti-eval, whole process (python -m lxl.eval.cli)"
+        else:
+            times = []
+            for _ in range(args.repeat):
+                t = time.perf_counter()
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    res = evaluate_labels(gt, pred, "vod", iou=args.iou)
+                times.append(time.perf_counter() - t)
+            what = "evaluate_labels (in memory)"
+    print(f"{what}: runs {', '.join(f'{t:.2f}' for t in times)} s; median of {len(times)} "
+          f"{statistics.median(times):.2f} s")
     print(f"entire_area mAP_3d {res['entire_area']['mAP_3d']:.2f}, roi mAP_3d {res['roi']['mAP_3d']:.2f}")
     return 0
 

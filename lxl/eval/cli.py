@@ -7,8 +7,8 @@
 
 Prints a table (saying which AP formula it used) and, with ``--out``, writes the result as JSON (atomically).
 The evaluated frames are the prediction files, as in the official tool; ground-truth frames without one are
-reported on stderr (``--strict``: an error). ``--split FILE`` names the frames to evaluate: only those are
-evaluated, and each needs a prediction file (a missing one is an error). ``--iou exact`` adds the AP with the
+reported on stderr (``--strict``: an error). ``--split FILE`` names the frames to evaluate: only their
+prediction files are evaluated, and those of its frames without one are reported. ``--iou exact`` adds the AP with the
 exact float64 rotated IoU beside the official numbers (``*_exact`` keys and columns). Bad input exits with
 status 2 and one line naming the file (and line) and what was expected.
 
@@ -54,8 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--strict", action="store_true",
                     help="ground-truth frames without a prediction file are an error, not a warning")
     ap.add_argument("--split", type=Path, default=None,
-                    help="split file (ImageSets/val.txt) listing the frames that must have predictions; "
-                         "default every file in --gt")
+                    help="split file (ImageSets/val.txt, one id a line): evaluate only these frames (other "
+                         "prediction files are left out); each should have a prediction file. Default: every "
+                         "prediction file is evaluated, and every file in --gt should have one")
     ap.add_argument("--distance-bins", nargs="?", const=",".join(f"{v:g}" for v in DEFAULT_DISTANCE_EDGES),
                     default=None, type=str, metavar="EDGES",
                     help="add one region per distance bin (lo, hi] of the camera-frame location's norm; "

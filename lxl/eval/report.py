@@ -31,8 +31,10 @@ def format_table(result: dict) -> str:
         version = "VoD devkit HEAD"
     thr = meta[mn.META_IOU_THRESHOLDS]
     thr_txt = "; ".join(f"{m} " + ", ".join(f"{c} {v:g}" for c, v in thr[m].items()) for m in thr)
+    listed = meta.get(mn.META_LISTED_FRAMES)
+    which = "the prediction files" if listed is None else f"the prediction files of the {listed} split frames"
     lines = [
-        f"protocol {meta[mn.META_PROTOCOL]} ({version}), {meta[mn.META_FRAMES]} frames (the prediction files)",
+        f"protocol {meta[mn.META_PROTOCOL]} ({version}), {meta[mn.META_FRAMES]} frames ({which})",
         f"AP in %, {meta[mn.META_AP_FORMULA_DESCRIPTION]}",
         f"IoU thresholds: {thr_txt}",
     ]
@@ -40,8 +42,12 @@ def format_table(result: dict) -> str:
         lines.append("*_exact columns: the same AP with the exact float64 rotated IoU (polygon intersection), "
                      "NOT the official numbers; the other columns use the devkit's float32 IoU (official)")
     if meta[mn.META_MISSING_PREDICTIONS]:
-        lines.append(f"WARNING: {len(meta[mn.META_MISSING_PREDICTIONS])} ground-truth frames without a prediction "
+        whose = "ground-truth" if listed is None else "split"
+        lines.append(f"WARNING: {len(meta[mn.META_MISSING_PREDICTIONS])} {whose} frames without a prediction "
                      "file were not evaluated")
+    if meta.get(mn.META_PREDICTIONS_NOT_LISTED):
+        lines.append(f"{meta[mn.META_PREDICTIONS_NOT_LISTED]} prediction files of frames not in the split were "
+                     "left out")
     widths = [max(7, len(m)) for m in metrics]
     width = sum(widths) + 2 * (len(metrics) - 1)
     regions = meta[mn.META_REGIONS]

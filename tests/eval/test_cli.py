@@ -187,3 +187,70 @@ def test_with_2d_and_legacy_options(tmp_path, capsys):
     res = json.loads(out.read_text())
     assert {"Car_2d", "Car_aos", "mAP_2d", "mAP_aos"} <= set(res["entire_area"])
     assert res["meta"]["legacy_vod_tudelft_103"] is True
+
+
+def test_iou_exact_adds_keys_beside_the_official_ones(tmp_path, capsys):
+    out_o, out_x = tmp_path / "o.json", tmp_path / "x.json"
+    base = ["--gt", str(DATA / "vod_self/gt"), "--pred", str(DATA / "vod_self/pred")]
+    assert main(base + ["--out", str(out_o), "--quiet"]) == 0
+    assert main(base + ["--out", str(out_x), "--iou", "exact"]) == 0
+    table = capsys.readouterr().out
+    assert "3d_exact" in table and "bev_exact" in table and "NOT the official numbers" in table
+    off, ex = json.loads(out_o.read_text()), json.loads(out_x.read_text())
+    assert off["meta"]["iou"] == "official" and ex["meta"]["iou"] == "exact"
+    for region in ("entire_area", "roi"):
+        assert list(ex[region]) == ["Car_3d", "Car_bev", "Car_3d_exact", "Car_bev_exact", "Pedestrian_3d",
+                                    "Pedestrian_bev", "Pedestrian_3d_exact", "Pedestrian_bev_exact", "Cyclist_3d",
+                                    "Cyclist_bev", "Cyclist_3d_exact", "Cyclist_bev_exact", "mAP_3d", "mAP_bev",
+                                    "mAP_3d_exact", "mAP_bev_exact"]
+        assert {k: v for k, v in ex[region].items() if not k.endswith("_exact")} == off[region]  # unchanged
+        assert ex[region]["mAP_3d_exact"] == 100.0 and off[region]["mAP_3d"] < 30.0
+    row = next(line for line in table.splitlines() if line.startswith("entire_area"))
+    assert "100.00" in row  # the exact columns of the printed table
+    with pytest.raises(SystemExit) as e:
+        main(base + ["--iou", "float16"])
+    assert e.value.code == 2
+
+
+def test_split_evaluates_only_the_listed_frames(tmp_path, capsys):
+    gt, pred = _set(tmp_path, n=3)
+    # a training frame with a prediction file full of false positives: evaluated without --split
+    (gt / "00007.txt").write_text(GOOD_GT)
+    (pred / "00007.txt").write_text(GOOD_DT.replace("10.0 0.0 0.9", "30.0 0.0 0.95") * 3)
+    split = tmp_path / "val.txt"
+    split.write_text("0\n1\n2\n")
+    out = tmp_path / "r.json"
+    assert main(["--gt", str(gt), "--pred", str(pred), "--quiet", "--out", str(out)]) == 0
+    everything = json.loads(out.read_text())
+    assert main(["--gt", str(gt), "--pred", str(pred), "--split", str(split), "--strict", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    listed = json.loads(out.read_text())
+    assert everything["meta"]["frames"] == 4 and listed["meta"]["frames"] == 3
+    assert listed["meta"]["prediction_files_not_in_split"] == 1 and listed["meta"]["split_frames"] == 3
+    assert "3 frames (the prediction files of the 3 split frames)" in cap.out
+    assert "1 prediction files of frames not in the split were left out" in cap.out
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        only = evaluate(gt, pred, frames=["00000", "00001", "00002"])
+    assert listed["entire_area"] == json.loads(json.dumps(only["entire_area"]))
+    assert listed["entire_area"]["Car_3d"] != everything["entire_area"]["Car_3d"]  # the FPs of 00007 are out
+    # a listed frame without a prediction file: a warning, or with --strict an error
+    split.write_text("0\n1\n2\n3\n")
+    (gt / "00003.txt").write_text(GOOD_GT)
+    assert main(["--gt", str(gt), "--pred", str(pred), "--split", str(split), "--quiet"]) == 0
+    assert "1 of 4 listed (split) frames have no prediction file" in capsys.readouterr().err
+    msg = _one_line_error(capsys, ["--gt", str(gt), "--pred", str(pred), "--split", str(split), "--strict"])
+    assert "00003" in msg and "strict" in msg
+    split.write_text("5\n")
+    msg = _one_line_error(capsys, ["--gt", str(gt), "--pred", str(pred), "--split", str(split)])
+    assert "none of the 1 listed frames" in msg
+    split.write_text("x\n")
+    msg = _one_line_error(capsys, ["--gt", str(gt), "--pred", str(pred), "--split", str(split)])
+    assert f"{split}:1: frame id" in msg
+
+
+def test_dontcare_ground_truth_and_predictions_on_the_command_line(tmp_path, capsys):
+    dc = "DontCare -1 -1 -10 300 300 400 400 -1 -1 -1 -1000 -1000 -1000 -10"
+    gt, pred = _set(tmp_path, n=2, gt_line=dc + "\n" + GOOD_GT, dt_line=GOOD_DT + dc + " 0.5\n")
+    assert main(["--gt", str(gt), "--pred", str(pred), "--quiet"]) == 0
+    assert capsys.readouterr().err == ""

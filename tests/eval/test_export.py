@@ -15,6 +15,7 @@ from lxl.eval import (
     evaluate,
     evaluate_labels,
     export_predictions,
+    filter_valid_predictions,
     frame_filename,
     prediction_lines,
     predictions_to_labels,
@@ -22,6 +23,7 @@ from lxl.eval import (
     write_predictions,
 )
 from lxl.eval.bench import CAM_T_RADAR, IMAGE_SIZE, VOD_P2, make_vod_like_set, write_label_dir
+from lxl.eval.export import image_boxes_unclipped
 from lxl.geometry import radar_to_camera_boxes, wrap_angle
 
 
@@ -124,3 +126,64 @@ def test_exported_files_and_in_memory_labels_evaluate_identically(tmp_path):
         a = evaluate(tmp_path / "gt", tmp_path / "pred", "vod", with_2d=True)
         b = evaluate_labels(gt, mem, "vod", with_2d=True)
     assert a == b
+
+
+# A hand-checkable camera: u = 50 - 100 y / x, v = 50 - 100 z / x for a radar point (x, y, z); image 100 x 100.
+P_SIMPLE = np.array([[100.0, 0.0, 50.0, 0.0], [0.0, 100.0, 50.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+T_SIMPLE = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+
+def test_valid_box_filter_hand_computed_cases():
+    """LXL's convert_valid_bboxes: bottom centre strictly inside the range, unclipped 2-D box overlapping the
+    image (x1 < W, y1 < H, x2 > 0, y2 > 0), corners divided by their depth whatever its sign."""
+    rng_ = (0.0, -5.0, -3.0, 51.2, 5.0, 2.0)
+    boxes = np.array([
+        # x,   y,    z,   l,   w,   h, yaw
+        [10.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0],  # 0: u in [38.9, 61.1]: kept
+        [10.0, 5.0, 0.0, 2.0, 1.0, 2.0, 0.0],  # 1: y = 5 on the range edge: dropped
+        [10.0, 4.99, 0.0, 2.0, 1.0, 2.0, 0.0],  # 2: u in [-16.6, 13.7]: kept
+        [51.2, 0.0, 0.0, 2.0, 1.0, 2.0, 0.0],  # 3: x = 51.2 on the edge: dropped
+        [10.0, 0.0, 2.5, 2.0, 1.0, 2.0, 0.0],  # 4: bottom z = 1.5 inside (gravity 2.5 outside)
+        [10.0, 0.0, -2.0, 2.0, 1.0, 2.0, 0.0],  # 5: bottom z = -3 on the edge (gravity -2 inside)
+        [0.5, 3.0, 0.0, 2.0, 1.0, 2.0, 0.0],  # 6: rear corners behind the camera (depth -0.5)
+        [-5.0, 0.0, 0.0, 2.0, 1.0, 2.0, 0.0],  # 7: behind the radar
+    ])
+    bottom = valid_box_mask(boxes, P_SIMPLE, T_SIMPLE, (100, 100), rng_)
+    gravity = valid_box_mask(boxes, P_SIMPLE, T_SIMPLE, (100, 100), rng_, center="gravity")
+    assert bottom.tolist() == [True, False, True, False, True, False, True, False]
+    assert gravity.tolist() == [True, False, True, False, False, True, True, False]
+    bb = image_boxes_unclipped(boxes[[0, 6]], P_SIMPLE, T_SIMPLE)
+    np.testing.assert_allclose(bb[0], [50 - 100 / 9, 50 - 100 / 9, 50 + 100 / 9, 50 + 100 / 9], rtol=1e-12)
+    # box 6: corners at depth 1.5 give u in [-183.3, -116.7]; at depth -0.5 (mirrored) u in [550, 750]
+    np.testing.assert_allclose(bb[1], [50 - 350 / 1.5, 50 - 100 / 0.5, 50 + 350 / 0.5, 50 + 100 / 0.5], rtol=1e-12)
+
+
+def test_valid_box_filter_image_edges_are_strict():
+    # corners y in {5.5, 6.5}, x in {9, 11}: the largest u is 50 - 100 * 5.5 / 11 = 0 exactly -> x2 = 0, dropped
+    on_edge = [10.0, 6.0, 0.0, 2.0, 1.0, 2.0, 0.0]
+    inside = [10.0, 5.99, 0.0, 2.0, 1.0, 2.0, 0.0]  # x2 = 1 / 11 > 0
+    assert image_boxes_unclipped(np.array([on_edge]), P_SIMPLE, T_SIMPLE)[0, 2] == 0.0
+    assert valid_box_mask(np.array([on_edge, inside]), P_SIMPLE, T_SIMPLE, (100, 100)).tolist() == [False, True]
+    # and on the far side: x1 = W is not < W (y in {-5.5, -6.5}: smallest u = 50 + 50 = 100)
+    far = [10.0, -6.0, 0.0, 2.0, 1.0, 2.0, 0.0]
+    assert image_boxes_unclipped(np.array([far]), P_SIMPLE, T_SIMPLE)[0, 0] == 100.0
+    assert not valid_box_mask(np.array([far]), P_SIMPLE, T_SIMPLE, (100, 100))[0]
+    assert valid_box_mask(np.array([far]), P_SIMPLE, T_SIMPLE, (101, 100))[0]
+
+
+def test_filter_valid_predictions_keeps_boxes_scores_names_together():
+    boxes = np.array([[10.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0], [-5.0, 0.0, 0.0, 2.0, 1.0, 2.0, 0.0],
+                      [0.5, 3.0, 0.0, 2.0, 1.0, 2.0, 0.0]])
+    p = FramePredictions(boxes, np.array([0.9, 0.8, 0.7]), ["Car", "Pedestrian", "Cyclist"], P_SIMPLE, T_SIMPLE,
+                         (100, 100))
+    kept = filter_valid_predictions(p, (0.0, -5.0, -3.0, 51.2, 5.0, 2.0))
+    assert kept.names == ["Car", "Cyclist"] and kept.scores.tolist() == [0.9, 0.7]
+    np.testing.assert_array_equal(kept.boxes, boxes[[0, 2]])
+    assert kept.img_T_cam is P_SIMPLE and kept.image_size == (100, 100)
+    empty = FramePredictions(np.zeros((0, 7)), np.zeros(0), [], np.eye(3, 4), np.eye(4), None)
+    assert filter_valid_predictions(empty) is empty
+    with pytest.raises(ValueError, match="image size"):
+        filter_valid_predictions(dataclasses.replace(p, image_size=None))
+    # the written 2-D box of the half-behind box is the mirrored projection, clipped: the whole image
+    lab = predictions_to_labels(dataclasses.replace(p, boxes=boxes[[2]], scores=np.ones(1), names=["Car"]))
+    np.testing.assert_array_equal(lab.bbox, [[0.0, 0.0, 100.0, 100.0]])

@@ -37,7 +37,7 @@ def _run(name: str, protocol: str, **kw):
     return res, curves
 
 
-@pytest.mark.parametrize("name", ["vod_mixed", "vod_single"])
+@pytest.mark.parametrize("name", ["vod_mixed", "vod_single", "vod_dontcare", "vod_self"])
 @pytest.mark.parametrize("version", ["head", "legacy"])
 def test_vod_equals_the_devkit(goldens, name, version):
     gold = goldens[name][version]
@@ -135,3 +135,70 @@ def test_ap_formulas():
     assert ap_r11(prec) == sum(prec[0::4].tolist()) / 11 * 100
     assert ap_r40(np.ones(41)) == 100.0
     assert ap_tj4d(np.ones(41)) == 41 / 40 * 100  # 102.49999999999999, printed 102.5000 by TJ4D
+
+
+def _strip_dontcare(src: Path, dst: Path) -> None:
+    """Copy a label folder without its DontCare lines."""
+    dst.mkdir(parents=True)
+    for f in src.iterdir():
+        lines = [ln for ln in f.read_text().splitlines(keepends=True) if not ln.startswith("DontCare ")]
+        (dst / f.name).write_text("".join(lines))
+
+
+def test_dontcare_golden_set_exercises_both_files(tmp_path):
+    """vod_dontcare holds standard-form DontCare lines that change the devkit's numbers where they should
+    (the 2-D metric) and nowhere else (3-D / BEV: another class), in GT and in prediction files."""
+    root = DATA / "vod_dontcare"
+    gt_lines = [ln for f in sorted((root / "gt").iterdir()) for ln in f.read_text().splitlines()]
+    dc_gt = [ln for ln in gt_lines if ln.startswith("DontCare")]
+    dc_pred = [ln for f in sorted((root / "pred").iterdir()) for ln in f.read_text().splitlines()
+               if ln.startswith("DontCare")]
+    standard = "DontCare -1 -1 -10 {} {} {} {} -1 -1 -1 -1000 -1000 -1000 -10"
+    for ln in dc_gt + dc_pred:
+        p = ln.split()
+        assert " ".join(p[:15]) == standard.format(*p[4:8]) and len(p) in (15, 16), ln
+    assert len(dc_gt) >= 40 and len(dc_pred) >= 15
+    assert any(len(ln.split()) == 16 for ln in dc_gt) and any(len(ln.split()) == 15 for ln in dc_gt)
+    assert any(f.read_text().startswith("DontCare") for f in (root / "gt").iterdir())  # a DontCare first line
+    assert any(f.read_text().startswith("DontCare") for f in (root / "pred").iterdir())
+
+    def run(gt_dir, pred_dir):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return evaluate(gt_dir, pred_dir, "vod", with_2d=True)
+
+    full = run(root / "gt", root / "pred")
+    _strip_dontcare(root / "gt", tmp_path / "gt")
+    _strip_dontcare(root / "pred", tmp_path / "pred")
+    no_gt_dc = run(tmp_path / "gt", root / "pred")
+    no_pred_dc = run(root / "gt", tmp_path / "pred")
+    for other in (no_gt_dc, no_pred_dc):
+        for region in ("entire_area", "roi"):
+            for key, v in full[region].items():
+                if key.endswith(("_3d", "_bev")):
+                    assert other[region][key] == v, (region, key)  # 3-D / BEV: DontCare is just another class
+    # GT regions forgive 2-D false positives (AP up); DontCare predictions change the 2-D matching
+    assert all(full[r]["mAP_2d"] > no_gt_dc[r]["mAP_2d"] for r in ("entire_area", "roi"))
+    assert any(full[r][k] != no_pred_dc[r][k] for r in ("entire_area", "roi") for k in full[r] if k.endswith("_2d"))
+
+
+def test_ground_truth_against_itself_is_100_with_the_exact_iou(goldens):
+    """vod_self: every ground-truth object copied into the predictions. The official (float32) IoU misses
+    many copies (the devkit's numbers, checked bit for bit above); the exact IoU gives 100 for every class."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = evaluate(DATA / "vod_self" / "gt", DATA / "vod_self" / "pred", "vod", iou="exact")
+    official = goldens["vod_self"]["head"]["official"]
+    for region in ("entire_area", "roi"):
+        assert all(n >= 40 for n in res["meta"]["num_valid_gt"][region].values())  # no low-count quirk
+        for cls in ("Car", "Pedestrian", "Cyclist"):
+            for metric in ("3d", "bev"):
+                assert res[region][f"{cls}_{metric}_exact"] == 100.0, (region, cls, metric)
+                assert res[region][f"{cls}_{metric}"] == official[region][f"{cls}_{metric}_all"]
+        assert res[region]["mAP_3d_exact"] == 100.0 and res[region]["mAP_bev_exact"] == 100.0
+    # the quirk, as the devkit prints it: Car (IoU > 0.5 needed) almost never matches its own copy
+    assert official["entire_area"]["Car_3d_all"] < 1.0
+    assert 20.0 < official["entire_area"]["Pedestrian_3d_all"] < 50.0
+    assert res["meta"]["iou"] == "exact"
+    # the legacy wheel's +0.01 on rotation_y happens to hide the quirk on this set
+    assert goldens["vod_self"]["legacy"]["official"]["entire_area"]["Car_3d_all"] == 100.0

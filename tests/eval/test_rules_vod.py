@@ -309,6 +309,49 @@ def test_dontcare_forgives_2d_false_positives_only(lab):
     assert res[AREA]["Car_3d"] < 60.0
 
 
+def _standard_dontcare(bbox, score=None):
+    """A DontCare line as KITTI writes it: -1 sizes, -1000 location, -10 angles (a score in predictions)."""
+    return dict(name="DontCare", loc=(-1000.0, -1000.0, -1000.0), hwl=(-1.0, -1.0, -1.0), ry=-10.0, bbox=bbox,
+                score=score, occluded=-1, alpha=-10.0)
+
+
+def test_standard_dontcare_ground_truth_is_never_an_object(lab):
+    """A DontCare region over a ground-truth object's detection changes nothing; it is no class's object."""
+    def pattern(i):
+        g = lab.obj(bbox=(500.0, 100.0, 600.0, 200.0))
+        return [_standard_dontcare((490.0, 90.0, 610.0, 210.0)), g], [lab.det(g, s(i))]
+
+    res, _ = lab.run(pattern, with_2d=True)
+    assert all(res[r][k] == 100.0 for r in (AREA, ROI) for k in ("Car_3d", "Car_bev", "Car_2d"))
+    assert res["meta"]["num_valid_gt"][AREA] == {"Car": 41, "Pedestrian": 0, "Cyclist": 0}
+
+
+def test_dontcare_predictions_follow_the_devkit_rules_for_other_classes(lab):
+    """A DontCare line in a prediction file is a detection of a class nobody evaluates. The devkit's height
+    test comes first: under 40 px it is an *ignored* detection of every class, which in pass 1 takes the
+    ground truth it overlaps (highest score) without recording a TP score: every 2-D threshold is lost and the
+    2-D AP drops from 100 to 0. At -1000 m it overlaps nothing in 3-D / BEV: those stay at 100."""
+    def small(i):
+        g = lab.obj(bbox=(100.0, 100.0, 200.0, 142.0))  # 42 px: a valid object
+        return [g], [lab.det(g, s(i)), _standard_dontcare((100.0, 101.0, 200.0, 140.5), score=0.99)]  # 39.5 px
+
+    def tall(i):
+        g = lab.obj(bbox=(100.0, 100.0, 200.0, 200.0))
+        return [g], [lab.det(g, s(i)), _standard_dontcare((100.0, 100.0, 200.0, 199.0), score=0.99)]
+
+    res, _ = lab.run(small, with_2d=True)
+    assert res[AREA]["Car_2d"] == 0.0 and res[ROI]["Car_2d"] == 0.0
+    assert res[AREA]["Car_3d"] == res[AREA]["Car_bev"] == res[ROI]["Car_3d"] == 100.0
+    # 40 px or more: not ignored in the entire area (another class: no effect); in the corridor region its
+    # -1000 location is outside the corridor, so it is ignored there and takes the object again
+    res, _ = lab.run(tall, with_2d=True)
+    assert res[AREA]["Car_2d"] == 100.0 and res[ROI]["Car_2d"] == 0.0
+    assert res[ROI]["Car_3d"] == res[ROI]["Car_bev"] == 100.0
+    # the same lines with a lower score than the real detection change nothing
+    res, _ = lab.run(lambda i: (small(i)[0], [small(i)[1][0], dict(small(i)[1][1], score=0.001)]), with_2d=True)
+    assert res[AREA]["Car_2d"] == 100.0
+
+
 # --- frames ----------------------------------------------------------------------------------------------------------
 def test_empty_frames(lab):
     def base(i):
