@@ -13,6 +13,8 @@ FAILED and the others go on.
 from __future__ import annotations
 
 import argparse
+import os
+import shlex
 import subprocess
 import sys
 import time
@@ -62,6 +64,45 @@ def default_output(sweep: Path, preset_name: str, output: Path | None = None) ->
     return (output or Path("outputs") / f"{Path(sweep).stem}_{preset_name}").resolve()
 
 
+def default_report(output: Path, stem: str) -> Path:
+    """Where ``lxl-report`` writes by default: ``<output>/<sweep stem>.md``, inside the sweep's output folder (never
+    over a file of ``reports/``)."""
+    return Path(output) / f"{stem}.md"
+
+
+def shown_path(path: Path) -> str:
+    """A path for a console hint: relative to the working directory when below it, else absolute."""
+    path = Path(path).resolve()
+    try:
+        return os.path.relpath(path) if path.is_relative_to(Path.cwd()) else str(path)
+    except ValueError:
+        return str(path)
+
+
+def report_command(sweep: Path, preset_name: str, output: Path, output_given: bool) -> str:
+    """The ``lxl-report`` command line that reports this sweep (printed by ``lxl-sweep`` to be copied)."""
+    cmd = ["lxl-report", str(sweep), "--preset", preset_name]
+    if output_given:
+        cmd += ["--output", shown_path(output)]
+    cmd += ["--report", shown_path(default_report(output, Path(sweep).stem))]
+    return shlex.join(cmd)
+
+
+def primary_summary(runs, protocol: str, row_key: str) -> str:
+    """``<region> mAP_3d: <row> <AP>, ...``: the protocol's headline number of each finished child run."""
+    from lxl.eval.metric_names import METRIC_3D, map_key, primary_region
+    from lxl.report.tables import FINAL, row_key_of
+
+    key = f"{FINAL}/{primary_region(protocol)}/{map_key(METRIC_3D)}"
+    cells = []
+    for r in runs:
+        if "sweep_parent" in r.data.tags or r.info.status != "FINISHED" or key not in r.data.metrics:
+            continue
+        row = row_key_of(r.data.params, row_key) or r.info.run_id[:8]
+        cells.append(f"{row} (seed {r.data.params.get('seed', '?')}) {r.data.metrics[key]:.2f}")
+    return f"{primary_region(protocol)} {map_key(METRIC_3D)}: " + (", ".join(cells) if cells else "no finished run")
+
+
 def sweep_overrides(spec: DictConfig, preset: DictConfig, seeds: list[int], output: Path, parent_run_id: str | None,
                     stem: str, launcher: str, jobs: int, extra: list[str]) -> list[str]:
     """The Hydra multirun command line of the sweep."""
@@ -108,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=None, help="use the file's first N seeds")
     ap.add_argument("--launcher", choices=sorted(LAUNCHERS), default="basic")
     ap.add_argument("--jobs", type=int, default=2, help="parallel jobs of the joblib launcher")
-    ap.add_argument("--output", type=Path, default=None, help="root of everything written (default outputs/<name>)")
+    ap.add_argument("--output", type=Path, default=None,
+                    help="root of everything written (default outputs/<sweep name>_<preset>)")
     ap.add_argument("--dry-run", action="store_true", help="print the multirun command and exit")
     ap.add_argument("overrides", nargs="*", help="extra Hydra overrides for every job (key=value)")
     args, rest = ap.parse_known_args(argv)
@@ -152,7 +194,9 @@ def main(argv: list[str] | None = None) -> int:
             status[r.info.status] = status.get(r.info.status, 0) + 1
     finish_run(uri, parent, "FINISHED" if proc.returncode == 0 else "FAILED")
     print(f"lxl-sweep: done in {time.time() - t0:.0f} s; runs by status: {status}; "
-          f"report: lxl-report {args.sweep} --output {output}", flush=True)
+          f"{primary_summary(runs, str(cfg.dataset.kind), str(spec.table.row_key))}", flush=True)
+    print(f"lxl-sweep: report: {report_command(args.sweep, preset_name, output, args.output is not None)}",
+          flush=True)
     return proc.returncode
 
 

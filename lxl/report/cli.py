@@ -1,9 +1,13 @@
 """``lxl-report``: regenerate a paper table from the MLflow runs of a sweep.
 
-    lxl-report sweeps/ablation.yaml [--output DIR] [--report PATH] [--preset small]
+    lxl-report sweeps/ablation.yaml --preset small [--output DIR] [--report PATH] [--overwrite]
 
-Reads the sweep's FINISHED runs from the MLflow store under ``--output`` (the folder ``lxl-sweep`` wrote), and
-writes ``reports/<sweep>.md`` (or ``--report``) and a PNG plot next to it, atomically.
+Reads the sweep's FINISHED runs from the MLflow store under ``--output`` (the folder ``lxl-sweep`` wrote; it prints
+this command when it ends). The preset and the dataset a table reports are read from the runs' tags and params,
+never assumed: ``--preset`` picks the runs of one preset of the sweep file; without it the runs must all have one
+preset. A table never mixes presets or datasets. Writes ``<output>/<sweep>.md`` (or ``--report``) and a PNG plot
+next to it, atomically; an existing file outside the output folder, or one tracked by git (e.g. a committed
+``reports/<sweep>.md``), is replaced only with ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -11,84 +15,149 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
 
+from lxl.eval.metric_names import AP_FORMULAS, R11, R40, TJ4D_AP, primary_region
 from lxl.io import write_text_atomic
+from lxl.report.runs import ReportError, RunIdentity, select_runs
 from lxl.report.tables import plot, records_from_runs, render_report
-from lxl.sweep import SweepFileError, default_output, load_sweep, preset_of
+from lxl.sweep import SweepFileError, default_output, default_report, load_sweep, preset_of
 
-NAMES = {"vod": "VoD", "tj4d": "TJ4DRadSet"}
+PROTOCOL_NAMES = {"vod": "View-of-Delft", "tj4d": "TJ4DRadSet"}
+FORMULA_NAMES = {R11: "R11", R40: "R40", TJ4D_AP: "TJ4D released formula"}
+DEFAULT_FORMULA = {"vod": R11, "tj4d": TJ4D_AP}
 
 
-def _provenance(sweep_file: Path, uri: str, runs, preset_name: str, preset) -> dict:
-    params = runs[0].data.params if runs else {}
-    tags = runs[0].data.tags if runs else {}
-    synth = params.get("dataset.synth.frames")
-    kind = params.get("dataset.kind", "?")
-    if synth and synth != "None":
-        seed = params.get("dataset.synth.seed")
-        dataset = (f"synthetic {NAMES.get(kind, kind)} layout ({synth} frames, seed {seed}, "
-                   f"images {params.get('dataset.synth.image_size')} x scale {params.get('dataset.image_scale')}), "
-                   f"split `{params.get('dataset.val_split')}` evaluated")
-    else:
-        dataset = f"{kind} at `{params.get('dataset.root', '?')}`, split `{params.get('dataset.val_split')}`"
-    final_files = [Path(r.data.tags["run_dir"]) / "final_metrics.json" for r in runs if "run_dir" in r.data.tags]
-    ap_formula = "R11" if kind == "vod" else "TJ4D released formula"
-    for f in final_files:
-        if f.exists():
-            ap_formula = json.loads(f.read_text()).get("meta", {}).get("ap_formula", ap_formula)
+def display_path(path: Path) -> str:
+    """A path fit for a committed report: relative to the working directory when below it, else the last two
+    components (``sweeps/ablation.yaml``, ``ablation_small/mlflow.db``); never the machine's absolute path."""
+    path = Path(path).resolve()
+    cwd = Path.cwd().resolve()
+    if path.is_relative_to(cwd):
+        return path.relative_to(cwd).as_posix()
+    return Path(*path.parts[-2:]).as_posix()
+
+
+def _ap_formula(runs, protocol: str) -> str:
+    """The AP formula the runs' final evaluation recorded (``final_metrics.json`` meta), else the protocol's."""
+    formula = DEFAULT_FORMULA.get(protocol, "?")
+    for r in runs:
+        run_dir = r.data.tags.get("run_dir")
+        f = Path(run_dir) / "final_metrics.json" if run_dir else None
+        if f is not None and f.is_file():
+            try:
+                formula = str(json.loads(f.read_text()).get("meta", {}).get("ap_formula", formula))
+            except (OSError, ValueError):
+                continue
             break
+    return FORMULA_NAMES.get(formula, formula) if formula in AP_FORMULAS else formula
+
+
+def _provenance(command: str, store: str, runs, ident: RunIdentity, preset) -> dict:
+    tags = runs[0].data.tags if runs else {}
+    overrides = " ".join(str(o) for o in preset.get("overrides") or [])
     return {
-        "sweep_file": str(sweep_file), "uri": uri, "date": time.strftime("%Y-%m-%d %H:%M"),
-        "dataset": dataset, "protocol": {"vod": "View-of-Delft", "tj4d": "TJ4DRadSet"}.get(kind, kind),
-        "ap_formula": ap_formula,
-        "preset": f"`{preset_name}` (experiment `{preset.experiment}`"
-                  + (f", overrides `{' '.join(preset.overrides)}`" if preset.get("overrides") else "") + ")",
+        "command": command, "store": store, "date": time.strftime("%Y-%m-%d %H:%M"),
+        "dataset": ident.dataset, "protocol": PROTOCOL_NAMES.get(ident.protocol, ident.protocol),
+        "primary_region": primary_region(ident.protocol), "ap_formula": _ap_formula(runs, ident.protocol),
+        "preset": f"`{ident.presets[0]}` (experiment `{preset.experiment}`" + (f", overrides `{overrides}`"
+                                                                             if overrides else "")
+                  + "; read from the runs' tags and params)",
         "git_commit": tags.get("git_commit", "unknown"),
     }
+
+
+def tracked_by_git(path: Path) -> bool:
+    """Whether ``path`` is a file git tracks (committed or staged) in the repository holding it."""
+    try:
+        p = subprocess.run(["git", "ls-files", "--error-unmatch", "--", path.name], cwd=path.parent,
+                           capture_output=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return p.returncode == 0
+
+
+def check_writable(paths: list[Path], output: Path, overwrite: bool) -> None:
+    """Refuse to replace an existing file outside the sweep's output folder, or a git-tracked one, unless
+    ``overwrite``."""
+    if overwrite:
+        return
+    for p in paths:
+        if not p.exists():
+            continue
+        inside = p.resolve().is_relative_to(output.resolve())
+        if not inside or tracked_by_git(p.resolve()):
+            where = "is tracked by git" if inside else "exists outside the sweep's output folder"
+            raise ReportError(f"--report {p}: {where}; pass --overwrite to replace it (or choose another --report)")
+
+
+def _missing_store(sweep: Path, spec, db: Path, preset_given: bool, output_given: bool) -> str:
+    msg = f"{display_path(db)}: no MLflow store (run lxl-sweep {sweep} first)"
+    if not preset_given and not output_given:
+        found = [name for name in spec.presets if (default_output(sweep, str(name)) / "mlflow.db").exists()]
+        if found:
+            msg += f"; stores of this sweep exist for preset(s) {', '.join(found)}: pass --preset"
+    return msg
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="lxl-report", description=__doc__.split("\n")[0])
     ap.add_argument("sweep", type=Path)
     ap.add_argument("--output", type=Path, default=None,
-                    help="the sweep's output folder (default outputs/<name>_<preset>)")
-    ap.add_argument("--preset", default=None)
-    ap.add_argument("--report", type=Path, default=None, help="markdown path (default reports/<sweep>.md)")
+                    help="the sweep's output folder (default outputs/<sweep>_<preset>, as lxl-sweep)")
+    ap.add_argument("--preset", default=None,
+                    help="report the runs of this preset of the sweep file (required when the store holds runs of "
+                         "several presets; default: the only preset the runs have)")
+    ap.add_argument("--report", type=Path, default=None,
+                    help="markdown path (default <output>/<sweep>.md); the PNG plot goes next to it")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace an existing report / plot outside the output folder or tracked by git (e.g. the "
+                         "committed reports/<sweep>.md); without it such a file is left untouched")
     args = ap.parse_args(argv)
     try:
         spec = load_sweep(args.sweep)
-        preset_name, preset = preset_of(spec, args.preset, args.sweep)
-    except SweepFileError as e:
+        if args.preset is not None:
+            preset_of(spec, args.preset, args.sweep)  # a clear error for a preset the file does not have
+        folder_preset = args.preset or spec.get("default_preset") or next(iter(spec.presets))
+        stem = args.sweep.stem
+        output = default_output(args.sweep, str(folder_preset), args.output)
+        report = args.report or default_report(output, stem)
+        plot_path = report.with_suffix(".png")
+        check_writable([report, plot_path], output, args.overwrite)
+        db = output / "mlflow.db"
+        if not db.exists():
+            raise ReportError(_missing_store(args.sweep, spec, db, args.preset is not None, args.output is not None))
+        from lxl.track.mlflow import runs_of_experiment
+
+        runs = runs_of_experiment(f"sqlite:///{db}", spec.mlflow_experiment,
+                                  f"tags.sweep = '{stem}' and attributes.status = 'FINISHED'")
+        runs = [r for r in runs if "sweep_parent" not in r.data.tags]
+        store = display_path(db)
+        if not runs:
+            raise ReportError(f"{store}: no FINISHED runs of sweep {stem!r} in experiment {spec.mlflow_experiment!r}")
+        runs, ident, notes = select_runs(runs, spec, args.preset, store, display_path(args.sweep))
+        records = records_from_runs(runs, spec.table.row_key)
+        if not records:
+            raise ReportError(f"{store}: no FINISHED run of sweep {stem!r} has final metrics and a "
+                              f"{spec.table.row_key!r} param")
+    except (SweepFileError, ReportError) as e:
         print(f"lxl-report: error: {e}", file=sys.stderr)
         return 2
-    stem = args.sweep.stem
-    output = default_output(args.sweep, preset_name, args.output)
-    db = output / "mlflow.db"
-    if not db.exists():
-        print(f"lxl-report: error: {db}: no MLflow store (run lxl-sweep {args.sweep} --output {output} first)",
-              file=sys.stderr)
-        return 2
-    from lxl.track.mlflow import runs_of_experiment
-
-    uri = f"sqlite:///{db}"
-    runs = runs_of_experiment(uri, spec.mlflow_experiment, f"tags.sweep = '{stem}' and attributes.status = 'FINISHED'")
-    records = records_from_runs(runs, spec.table.row_key)
-    if not records:
-        print(f"lxl-report: error: {uri}: no FINISHED runs of sweep {stem!r} in experiment "
-              f"{spec.mlflow_experiment!r}", file=sys.stderr)
-        return 2
-    report = args.report or Path("reports") / f"{stem}.md"
-    plot_path = report.with_suffix(".png")
+    for n in notes:
+        print(f"lxl-report: {n}", file=sys.stderr)
+    preset_name = ident.presets[0]
+    command = f"lxl-report {display_path(args.sweep)} --preset {preset_name}"
     plot_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp_png = plot_path.with_name(plot_path.stem + ".tmp.png")
+    tmp_png = plot_path.with_name(f".{plot_path.stem}.tmp.png")
     plot(spec, records, tmp_png)
     os.replace(tmp_png, plot_path)
-    text = render_report(spec, records, _provenance(args.sweep, uri, runs, preset_name, preset), plot_path.name)
+    prov = _provenance(command, store, runs, ident, spec.presets[preset_name])
+    text = render_report(spec, records, prov, plot_path.name)
     write_text_atomic(report, text + "\n")
-    print(f"lxl-report: {len(records)} runs -> {report} (+ {plot_path.name})")
+    print(f"lxl-report: {len(records)} runs of preset {preset_name} -> {report} (+ {plot_path.name})")
     return 0
 
 
