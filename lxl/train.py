@@ -618,7 +618,9 @@ def run(cfg: DictConfig) -> dict | None:
         else:
             log.exception("run failed: %s", e)
         record_failure(cfg, tracker, dist, e)
-        if dist.main and not user_error:  # a crash report beside the run (user errors are one line on stderr)
+        # the error beside the run: a crash, or any failure of a multirun job (whose stderr nobody reads); a
+        # single run's user error is the one line on stderr (and never lands in a folder that holds a run)
+        if dist.main and (not user_error or multirun) and not isinstance(e, rundir.RunDirError):
             run_dir.mkdir(parents=True, exist_ok=True)
             (run_dir / "error.txt").write_text(f"{type(e).__name__}: {e}\n")
         if multirun:  # the rest of the sweep goes on
@@ -651,6 +653,7 @@ def record_failure(cfg: DictConfig, tracker, dist: DistInfo, e: BaseException) -
                 tags["sweep"] = cfg.tracking.sweep
             tracker.start(cfg.get("run_name") or default_run_name(cfg), tags=tags,
                           parent_run_id=cfg.tracking.get("parent_run_id"))
+            tracker.log_params({**flatten(resolved_container(cfg)), "view_transform": cfg.view_transform.name})
         tracker.finish("FAILED", error=e)
     except Exception:  # noqa: BLE001  (the store itself is unusable: the error is still reported)
         log.warning("could not record the failure in MLflow")
