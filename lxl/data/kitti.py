@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -131,9 +132,69 @@ def parse_label_file(
         raise DataFormatError(path, "file", "an existing KITTI label file", "missing") from None
     except UnicodeDecodeError:
         raise DataFormatError(path, "file", "a text file", "binary content") from None
+    lines = text.splitlines()
+    fast = _parse_fast(lines, text)
+    if fast is not None:
+        names, a, linenos = fast
+        ncols_seen = a.shape[1] + 1
+        if classes is not None:
+            for name, lineno in zip(names, linenos):
+                if name not in classes and name != DONTCARE:
+                    raise DataFormatError(path, "type", f"one of {list(classes)} (or {DONTCARE})", repr(name),
+                                          line=int(lineno))
+    else:
+        names, a, linenos, ncols_seen = _parse_slow(path, lines, classes)
+    if require_score and names and ncols_seen != 16:
+        raise DataFormatError(path, "score", "a 16th column (detection score) on every line", "15 columns",
+                              line=int(linenos[0]))
+    if not names:
+        return KittiLabels.empty(with_score=require_score)
+    _check_values(path, a, names, linenos)
+    return KittiLabels(
+        names=tuple(names),
+        truncated=a[:, 0],
+        occluded=a[:, 1].astype(np.int64),
+        alpha=a[:, 2],
+        bbox=a[:, 3:7],
+        dims_hwl=a[:, 7:10],
+        location=a[:, 10:13],
+        rotation_y=a[:, 13],
+        score=a[:, 14].copy() if ncols_seen == 16 else None,
+        lines=np.asarray(linenos, dtype=np.int64),
+    )
+
+
+def _parse_fast(lines: list[str], text: str) -> tuple[list[str], np.ndarray, np.ndarray] | None:
+    """The common case in C speed: every non-blank line has the same 15 or 16 columns and numbers where
+    numbers belong. Returns ``(names, (K, n - 1) values, (K,) line numbers)``, or None for anything else
+    (:func:`_parse_slow` then parses the file again and names the problem)."""
+    tokens = text.split()
+    first = next((ln.split() for ln in lines if ln.strip()), None)
+    if first is None or len(first) not in (15, 16) or len(tokens) % len(first):
+        return None
+    n = len(first)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            a = np.loadtxt(lines, dtype=np.float64, usecols=range(1, n), ndmin=2, comments=None)
+    except ValueError:  # a non-number, or a line with fewer columns
+        return None
+    if a.shape[0] * n != len(tokens):  # a line with more columns than the first
+        return None
+    if a.shape[0] == len(lines):
+        linenos = np.arange(1, len(lines) + 1, dtype=np.int64)
+    else:  # blank lines in between
+        linenos = np.asarray([i for i, ln in enumerate(lines, start=1) if ln.split()], dtype=np.int64)
+        if len(linenos) != a.shape[0]:
+            return None
+    return tokens[0::n], a, linenos
+
+
+def _parse_slow(path: Path, lines: list[str], classes: tuple[str, ...] | None):
+    """Line by line, raising at the first structural problem: ``(names, values, line numbers, columns)``."""
     names, rows, linenos = [], [], []
     ncols_seen = None
-    for lineno, raw in enumerate(text.splitlines(), start=1):
+    for lineno, raw in enumerate(lines, start=1):
         parts = raw.split()
         if not parts:
             continue
@@ -150,49 +211,29 @@ def parse_label_file(
         if classes is not None and name not in classes and name != DONTCARE:
             raise DataFormatError(path, "type", f"one of {list(classes)} (or {DONTCARE})", repr(name),
                                   line=lineno)
-        try:  # fast path; the per-field loop below only runs to name the bad field
-            vals = [float(t) for t in parts[1:n]]
-        except ValueError:
-            fields = _NUMERIC_FIELDS + ("score",)
-            vals = [_parse_float(path, lineno, f, t) for f, t in zip(fields, parts[1:n])]
+        fields = _NUMERIC_FIELDS + ("score",)
         names.append(name)
-        rows.append(vals)
+        rows.append([_parse_float(path, lineno, f, t) for f, t in zip(fields, parts[1:n])])
         linenos.append(lineno)
-    if require_score and rows and ncols_seen != 16:
-        raise DataFormatError(path, "score", "a 16th column (detection score) on every line", "15 columns",
-                              line=int(linenos[0]))
-    if not rows:
-        return KittiLabels.empty(with_score=require_score)
-    a = np.asarray(rows, dtype=np.float64)  # (K, 14) or (K, 15) with the score
-    _check_values(path, a, names, linenos)
-    return KittiLabels(
-        names=tuple(names),
-        truncated=a[:, 0],
-        occluded=a[:, 1].astype(np.int64),
-        alpha=a[:, 2],
-        bbox=a[:, 3:7],
-        dims_hwl=a[:, 7:10],
-        location=a[:, 10:13],
-        rotation_y=a[:, 13],
-        score=a[:, 14].copy() if ncols_seen == 16 else None,
-        lines=np.asarray(linenos, dtype=np.int64),
-    )
+    a = np.asarray(rows, dtype=np.float64).reshape(len(rows), (ncols_seen or 15) - 1)
+    return names, a, np.asarray(linenos, dtype=np.int64), ncols_seen
 
 
 def _check_values(path: Path, a: np.ndarray, names: list[str], linenos: list[int]) -> None:
     """The value checks of :func:`parse_label_file` on the parsed (K, 14 or 15) array; the first bad line
     (then field) is reported."""
+    occ, sizes = a[:, 1], a[:, _SIZE_COLUMNS]
+    if np.isfinite(a).all() and (occ == np.trunc(occ)).all() and not (sizes < 0).any():
+        return  # the common case, in three array operations
     fields = _NUMERIC_FIELDS + ("score",)
     problems = []  # (row, column, expected)
     bad = ~np.isfinite(a)
     if bad.any():
         r, c = np.argwhere(bad)[0]
         problems.append((r, c, "a finite number"))
-    occ = a[:, 1]
     bad = np.isfinite(occ) & (occ != np.trunc(occ))
     if bad.any():
         problems.append((int(np.argmax(bad)), 1, "an integer"))
-    sizes = a[:, _SIZE_COLUMNS]
     objects = np.fromiter((n != DONTCARE for n in names), dtype=bool, count=len(names))
     bad = (sizes < 0) & objects[:, None]
     if bad.any():

@@ -17,8 +17,14 @@ What is reproduced, step for step (the devkit's names in brackets):
   maximum; the AOS similarity curve likewise.
 
 The loops the devkit runs per frame run here once per ground-truth *rank* (the k-th relevant object of every
-frame at once), over arrays ``(frames, thresholds, detections)``; every float operation that reaches a
-result is done in the devkit's order, so the curves are bit-identical.
+frame at once): pass 1 over arrays ``(frames, detections)``, pass 2 over ``(frames, candidates, thresholds)``
+where the candidates are the few detections overlapping that object (in detection order, so ties resolve as
+in the devkit); every float operation that reaches a result is done in the devkit's order, so the curves are
+bit-identical.
+
+``DontCare`` lines need nothing special here: in the ground truth they are "another class" (-1) for every
+class and their image boxes feed the 2-D false-positive rule (:func:`dontcare_hits`); in prediction files they
+are detections of a class nobody evaluates, flagged by the same rules as any other (:mod:`lxl.eval.protocols`).
 """
 
 from __future__ import annotations

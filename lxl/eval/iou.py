@@ -21,6 +21,10 @@ remaining vertices are duplicates), so a "perfect" detection copied from the gro
 Pairs whose circumscribed circles are clearly apart are skipped: the devkit gets no vertex for them either,
 so their overlap is exactly 0 there too.
 
+Beside it, for the ``iou="exact"`` option (not official): :func:`exact_intersection_area_pairs` clips one
+rectangle by the other's four half-planes in float64 (Sutherland-Hodgman) and measures the polygon, so an
+identical pair gets IoU 1; the 3-D IoU uses the devkit's vertical overlap.
+
 Conventions: the devkit is called with the detections first, so in every pair the ground truth is its
 "query box" (``rbox1``, ``pts1``) and the detection the other one; areas and unions are summed in that order.
 """

@@ -10,6 +10,10 @@ VoD (devkit ``kitti_official_evaluate.clean_data``, difficulty 0), per evaluated
 * detections, in this order: ``|y2 - y1| < 40`` px -> ignored (1) *whatever its class*; ``roi`` and outside
   the corridor -> ignored (1) whatever its class; class ``c`` -> valid (0); else -1;
 * IoU: 3-D and BEV Car 0.5, Pedestrian 0.25, Cyclist 0.25; 2-D (for AOS) Car 0.7, Pedestrian 0.5, Cyclist 0.5.
+* ``DontCare`` (exactly that name): ground truth of another class (-1) for every class, whose image box only
+  forgives 2-D false positives; in prediction files a detection of a class nobody evaluates, so the rules above
+  apply to it unchanged (under 40 px, or outside the corridor as its -1000 location always is, it is an
+  *ignored* detection that can absorb a ground truth it overlaps; the devkit does exactly this).
 
 TJ4DRadSet (released ``docs/eval.py``): a ground-truth object's range bin is computed from
 ``r = sqrt(x^2 + y^2 + z^2)`` of its camera-frame location: ``0 < r <= 50`` -> 0, ``50 < r <= 70`` -> 1, else 2
