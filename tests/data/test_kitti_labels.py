@@ -117,3 +117,20 @@ def test_lxl_data_names_load_on_first_use():
     assert "open_dataset" in dir(lxl.data)
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         lxl.data.nope  # noqa: B018
+
+
+def test_blank_lines_keep_the_file_line_numbers(tmp_path):
+    path = tmp_path / "b.txt"
+    path.write_text(f"\n{CAR}\n   \n{DC}\n\n")
+    lab = parse_label_file(path)
+    assert lab.names == ("Car", "DontCare") and lab.lines.tolist() == [2, 4]
+    path.write_text(f"{CAR}\n\n{CAR.replace('1.65', '-1')}\n")
+    with pytest.raises(DataFormatError, match=r"b\.txt:3: h: expected a non-negative size"):
+        parse_label_file(path)
+
+
+def test_column_counts_that_add_up_are_still_caught(tmp_path):
+    # 15 + 17 + 13 columns = 3 x 15 tokens: every line is checked, not the total
+    path = _write(tmp_path, [CAR, CAR + " 1 2", " ".join(CAR.split()[:13])])
+    with pytest.raises(DataFormatError, match=r":2: columns: expected 15 or 16 columns"):
+        parse_label_file(path)
