@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lxl.data.readers import SPECS, open_dataset
+from lxl.data.readers import DONTCARE, SPECS, open_dataset
 from lxl.data.stats import load_or_compute_stats
 from lxl.data.synthetic import SynthConfig, generate_dataset
 from lxl.errors import DataFormatError
@@ -35,9 +35,10 @@ def _size(text: str) -> tuple[int, int]:
 
 def summarise(ds, progress: bool = True) -> dict:
     """Load every frame of ``ds`` (raising on the first malformed input) and summarise it."""
-    n_points, classes, sizes, tags = [], Counter(), Counter(), Counter()
+    n_points, classes, sizes, tags, dontcare = [], Counter(), Counter(), Counter(), 0
     for i in tqdm(range(len(ds)), desc=f"check {ds.spec.name}/{ds.split}", unit="frame", disable=not progress):
-        s = ds[i]
+        s = ds[i]  # its boxes and names are the objects only
+        dontcare += sum(n == DONTCARE for n in ds.read_labels(s.frame_id).names)
         n_points.append(len(s.points))
         classes.update(s.names)
         sizes[s.image_size] += 1
@@ -47,6 +48,7 @@ def summarise(ds, progress: bool = True) -> dict:
         "frames": len(ds),
         "points_per_frame": {"min": int(pts.min()), "mean": float(pts.mean()), "max": int(pts.max())},
         "boxes_per_class": dict(sorted(classes.items())),
+        "dontcare_regions": dontcare,
         "image_sizes": {f"{w}x{h}": n for (w, h), n in sizes.items()},
         "tags": dict(sorted(tags.items())),
     }
@@ -59,6 +61,7 @@ def _print_summary(ds, summary: dict) -> None:
     p = summary["points_per_frame"]
     print(f"points    per frame min {p['min']}  mean {p['mean']:.1f}  max {p['max']}")
     print("boxes     " + (", ".join(f"{k} {v}" for k, v in summary["boxes_per_class"].items()) or "none"))
+    print(f"DontCare  regions: {summary['dontcare_regions']} (ignored image areas, not boxes)")
     print("images    " + ", ".join(f"{k} ({v} frames)" for k, v in summary["image_sizes"].items()))
     if summary["tags"]:
         print("tags      " + ", ".join(f"{k} ({v})" for k, v in summary["tags"].items()))
@@ -109,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
             for k in stats["mean"]:
                 print(f"{k:<10} {stats['mean'][k]:>12.4f} {stats['std'][k]:>12.4f}")
             print(f"cached at {path}")
-    except (DataFormatError, FileExistsError, ValueError) as e:
+    except (DataFormatError, FileExistsError, ValueError, OSError) as e:
         print(f"lxl-data {args.cmd}: error: {e}", file=sys.stderr)
         return 2
     return 0

@@ -8,20 +8,28 @@ split-file order, returning raw (untransformed) samples. Every malformed input r
 
 from __future__ import annotations
 
+import errno
 import json
+import os
+import re
+import stat
 import struct
+import zlib
 from abc import abstractmethod
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from lxl.data.kitti import KittiCalib, KittiLabels, parse_calib_file, parse_label_file
 from lxl.errors import DataFormatError
-from lxl.geometry import camera_to_radar_boxes
-from lxl.types import Sample
+
+if TYPE_CHECKING:  # lxl.types and lxl.geometry import torch: loaded where a sample is made (see load)
+    from lxl.types import Sample
 
 VOD_CLASSES = (
     "Car", "Pedestrian", "Cyclist", "rider", "bicycle", "bicycle_rack", "human_depiction", "moped_scooter",
@@ -61,6 +69,163 @@ TJ4D = DatasetSpec(
 )
 SPECS = {"vod": VOD, "tj4d": TJ4D}
 
+#: The KITTI name of an ignored image region: not an object, never a box of a sample.
+DONTCARE = "DontCare"
+
+
+# --------------------------------------------------------------------------------------- file access ---
+
+
+def _os_problem(e: OSError) -> str:
+    """What an OS error says about a path that should be a readable file, for the ``got`` of a message."""
+    if isinstance(e, IsADirectoryError):
+        return "a directory"
+    if isinstance(e, PermissionError):
+        return "an unreadable file (permission denied)"
+    if e.errno == errno.ELOOP:
+        return "a symbolic link loop"
+    return f"an unreadable file ({e.strerror or type(e).__name__})"
+
+
+def require_file(path: Path, field: str, expected: str) -> None:
+    """Raise :class:`DataFormatError` (``<path>: <field>: expected <expected>, got ...``) unless ``path`` is an
+    existing regular file (symbolic links followed): a missing file, a dangling link, a link loop, a directory,
+    a FIFO / socket / device, or a path whose folder cannot be searched are all named."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        if path.is_symlink():
+            raise DataFormatError(path, field, expected, f"a dangling symbolic link (to {os.readlink(path)})") from None
+        raise DataFormatError(path, field, expected, "missing") from None
+    except OSError as e:
+        raise DataFormatError(path, field, expected, _os_problem(e)) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise DataFormatError(path, field, expected, "a directory")
+    if not stat.S_ISREG(st.st_mode):
+        raise DataFormatError(path, field, expected, "not a regular file (a FIFO, socket or device)")
+
+
+def _exists_or_link(path: Path) -> bool:
+    """True when anything is at ``path``, a broken or looping symbolic link included."""
+    return os.path.lexists(path)
+
+
+@contextmanager
+def _reading(path: Path, field: str, expected: str) -> Iterator[None]:
+    """Turn the OS and decoding errors of reading ``path`` into a :class:`DataFormatError`."""
+    try:
+        yield
+    except OSError as e:
+        raise DataFormatError(path, field, expected, _os_problem(e)) from None
+    except UnicodeDecodeError as e:
+        raise DataFormatError(path, field, expected, f"binary content (not UTF-8 text at byte {e.start})") from None
+
+
+def _read_bytes(path: Path, field: str, expected: str) -> bytes:
+    require_file(path, field, expected)
+    with _reading(path, field, expected):
+        return path.read_bytes()
+
+
+def _read_text(path: Path, field: str, expected: str) -> str:
+    require_file(path, field, expected)
+    with _reading(path, field, expected):
+        return path.read_text()
+
+
+# --------------------------------------------------------------------------------------------- images ---
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# A marker inside JPEG entropy-coded data: 0xFF followed by neither a stuffed 0x00 nor a restart marker.
+_JPEG_SCAN_END = re.compile(rb"\xff[^\x00\xd0-\xd7]")
+
+
+def _jpeg_problem(data: bytes) -> str | None:
+    """None for a complete JPEG (segments walked to the end-of-image marker), else what is wrong.
+
+    Entropy-coded data cannot contain a marker (0xFF is stuffed as 0xFF00), so a file cut anywhere lacks the
+    end-of-image marker and is reported as truncated; data after the marker is ignored, as decoders do.
+    """
+    n, pos = len(data), 2
+    truncated = f"a truncated JPEG ({n} bytes, no end-of-image marker)"
+    while True:
+        if pos >= n:
+            return truncated
+        if data[pos] != 0xFF:
+            return f"a corrupt JPEG (no marker at byte {pos})"
+        while pos < n and data[pos] == 0xFF:  # fill bytes
+            pos += 1
+        if pos >= n:
+            return truncated
+        marker = data[pos]
+        pos += 1
+        if marker == 0xD9:
+            return None
+        if marker == 0x01 or 0xD0 <= marker <= 0xD7:  # stand-alone markers
+            continue
+        if marker == 0x00 or pos + 2 > n:
+            return truncated if pos + 2 > n else f"a corrupt JPEG (bad marker at byte {pos - 1})"
+        length = (data[pos] << 8) | data[pos + 1]
+        if length < 2:
+            return f"a corrupt JPEG (bad segment length at byte {pos})"
+        pos += length
+        if pos > n:
+            return truncated
+        if marker == 0xDA:  # start of scan: entropy-coded data up to the next marker
+            m = _JPEG_SCAN_END.search(data, pos)
+            if m is None:
+                return truncated
+            pos = m.start()
+
+
+def _png_problem(data: bytes) -> str | None:
+    """None for a complete PNG (chunks walked to ``IEND``, every CRC right), else what is wrong."""
+    view = memoryview(data)
+    n, pos = len(data), 8
+    while True:
+        if pos + 8 > n:
+            return f"a truncated PNG ({n} bytes, no IEND chunk)"
+        length = int.from_bytes(view[pos:pos + 4], "big")
+        kind = bytes(view[pos + 4:pos + 8])
+        end = pos + 12 + length
+        if end > n:
+            return f"a truncated PNG ({n} bytes, {kind.decode('latin-1')!r} chunk cut short)"
+        if zlib.crc32(view[pos + 4:end - 4]) != int.from_bytes(view[end - 4:end], "big"):
+            return f"a corrupt PNG ({kind.decode('latin-1')!r} chunk at byte {pos}: CRC mismatch)"
+        if kind == b"IEND":
+            return None
+        pos = end
+
+
+def image_problem(data: bytes) -> str | None:
+    """None when ``data`` is a complete JPEG or PNG file (or another format, not checked), else what is wrong.
+
+    OpenCV decodes a truncated JPEG or PNG with only a warning on stderr (the missing part grey), so the file
+    structure is checked before decoding.
+    """
+    if data[:8] == _PNG_SIGNATURE:
+        return _png_problem(data)
+    if data[:2] == b"\xff\xd8":
+        return _jpeg_problem(data)
+    return None
+
+
+def read_image(path: Path, expected: str, ext: str) -> np.ndarray:
+    """Read and decode a camera image, (H, W, 3) uint8 BGR.
+
+    Raises:
+        DataFormatError: not a readable file (``expected`` says what should be there), a truncated or corrupt
+            JPEG / PNG, or data OpenCV cannot decode.
+    """
+    data = _read_bytes(path, "image", expected)
+    problem = image_problem(data)
+    if problem is not None:
+        raise DataFormatError(path, "image", f"a complete {ext} image", problem)
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
+    if image is None:
+        raise DataFormatError(path, "image", f"a decodable {ext} image", "unreadable data")
+    return image
+
 
 def read_image_size(path: Path) -> tuple[int, int] | None:
     """(W, H) from a JPEG or PNG header without decoding the image; None if it cannot be read."""
@@ -92,15 +257,13 @@ def read_points(path: Path, spec: DatasetSpec) -> np.ndarray:
     """Read a radar ``.bin`` (float32, N x F) and validate it.
 
     Raises:
-        DataFormatError: missing file; a size that is not a multiple of ``4 * F`` bytes (truncated or
-            wrong-width); non-finite values; for VoD a ``time`` column that is not an integer scan index <= 0;
-            for TJ4DRadSet a ``Range`` column that does not equal ``|xyz|`` (both signs of a wrong width).
+        DataFormatError: a missing or unreadable file (or a directory, a broken link...); a size that is not a
+            multiple of ``4 * F`` bytes (truncated or wrong-width); non-finite values; for VoD a ``time`` column
+            that is not an integer scan index <= 0; for TJ4DRadSet a ``Range`` column that does not equal ``|xyz|``
+            (both signs of a wrong width).
     """
     nf = len(spec.point_features)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise DataFormatError(path, "file", "an existing radar point file", "missing") from None
+    raw = _read_bytes(path, "file", "an existing radar point file")
     if len(raw) % (4 * nf):
         raise DataFormatError(
             path, "size", f"a multiple of {4 * nf} bytes (float32 N x {nf}: {list(spec.point_features)})",
@@ -135,11 +298,18 @@ def read_points(path: Path, spec: DatasetSpec) -> np.ndarray:
 
 
 def read_tags(path: Path) -> dict[str, str]:
-    """Optional per-frame tags: a JSON object of string -> string; ``{}`` when the file is absent."""
-    if not path.exists():
+    """Optional per-frame tags: a JSON object of string -> string; ``{}`` when the file is absent.
+
+    Raises:
+        DataFormatError: a path that is not a readable file (a directory, a broken link...), invalid JSON, or
+            not an object of string values.
+    """
+    path = Path(path)
+    if not _exists_or_link(path):
         return {}
+    text = _read_text(path, "tags", "a readable JSON file of tags")
     try:
-        obj = json.loads(path.read_text())
+        obj = json.loads(text)
     except json.JSONDecodeError as e:
         raise DataFormatError(path, "tags", "a JSON object of string values", f"invalid JSON ({e.msg})",
                               line=e.lineno) from None
@@ -149,27 +319,38 @@ def read_tags(path: Path) -> dict[str, str]:
 
 
 def read_split(path: Path, digits: int) -> list[str]:
-    """Frame ids of a split file, zero-padded to ``digits``."""
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise DataFormatError(path, "split file", "an existing ImageSets/<split>.txt", "missing") from None
-    ids = []
+    """Frame ids of a split file (one integer id a line, blank lines ignored), zero-padded to ``digits``.
+
+    Raises:
+        DataFormatError: a path that is not a readable text file (missing, a directory, a broken link...); a line
+            that is not one integer of at most ``digits`` ASCII digits; an id listed twice (the frame would be
+            trained on and evaluated twice), naming the line and the first one.
+    """
+    path = Path(path)
+    text = _read_text(path, "split file", "an existing ImageSets/<split>.txt")
+    ids: list[str] = []
+    first_line: dict[str, int] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):
         s = line.strip()
         if not s:
             continue
-        if not s.isdigit() or len(s) > digits:
+        if not (s.isascii() and s.isdigit()) or len(s) > digits:
             raise DataFormatError(path, "frame id", f"an integer id of at most {digits} digits", repr(s),
                                   line=lineno)
-        ids.append(s.zfill(digits))
+        fid = s.zfill(digits)
+        if fid in first_line:
+            raise DataFormatError(path, "frame id", "each frame once", f"{s!r} again (first on line "
+                                  f"{first_line[fid]})", line=lineno)
+        first_line[fid] = lineno
+        ids.append(fid)
     return ids
 
 
-class KittiLayoutDataset(Sequence[Sample]):
+class KittiLayoutDataset(Sequence["Sample"]):
     """Common machinery of the two readers; subclasses say where each file lives."""
 
     spec: DatasetSpec
+    release_folder: str  # the dataset's top folder as released
 
     def __init__(
         self,
@@ -180,6 +361,9 @@ class KittiLayoutDataset(Sequence[Sample]):
         image_size: tuple[int, int] | None = None,
     ) -> None:
         self.root = self._resolve_root(Path(root))
+        if not self.root.is_dir():
+            raise DataFormatError(self.root, "dataset root", f"an existing {self.release_folder} folder (or the "
+                                  "folder holding it)", "missing" if not _exists_or_link(self.root) else "not a folder")
         self.split = split
         self.radar = radar or self.spec.default_radar
         if self.radar not in self.spec.radar_variants:
@@ -231,35 +415,57 @@ class KittiLayoutDataset(Sequence[Sample]):
         return self.load(self.frame_ids[index])
 
     def read_calib(self, fid: str) -> KittiCalib:
-        return parse_calib_file(self.calib_path(fid))
+        path = self.calib_path(fid)
+        require_file(path, "file", "an existing calibration file")
+        with _reading(path, "file", "a readable calibration text file"):
+            return parse_calib_file(path)
 
     def read_labels(self, fid: str) -> KittiLabels:
+        """Every line of the frame's label file, ``DontCare`` regions included (see :meth:`load`)."""
         path = self.label_path(fid)
-        if self.split == "test" and not path.exists():
+        if self.split == "test" and not _exists_or_link(path):
             return KittiLabels.empty()
-        return parse_label_file(path, classes=self.spec.classes)
+        require_file(path, "file", "an existing KITTI label file")
+        with _reading(path, "file", "a readable KITTI label text file"):
+            return parse_label_file(path, classes=self.spec.classes)
+
+    def read_image_size(self, fid: str) -> tuple[int, int]:
+        """(W, H) of the frame's image from its header (radar-only mode): the fallback size without an image."""
+        path = self.image_path(fid)
+        if not _exists_or_link(path):
+            return self.fallback_image_size
+        data = _read_bytes(path, "image", f"a readable {self.spec.image_ext} camera image (or none)")
+        size = read_image_size(path) if data else None
+        if size is None:
+            raise DataFormatError(path, "image", f"a {self.spec.image_ext} image whose header gives its size",
+                                  "unreadable data")
+        return size
 
     def load(self, fid: str) -> Sample:
-        """Read one frame by id."""
+        """Read one frame by id.
+
+        ``DontCare`` lines of the label file (ignored image regions, written with -1 sizes and -1000
+        locations) are not objects: they never become boxes; :meth:`read_labels` still has them.
+        """
         calib = self.read_calib(fid)
         labels = self.read_labels(fid)
+        dontcare = np.fromiter((n == DONTCARE for n in labels.names), dtype=bool, count=len(labels))
+        if dontcare.any():
+            labels = labels.select(~dontcare)
         points = read_points(self.points_path(fid), self.spec)
         img_path = self.image_path(fid)
         image = None
         if self.images:
-            if not img_path.exists():
-                raise DataFormatError(
-                    img_path, "image", f"an existing {self.spec.image_ext} camera image "
-                    "(open the dataset with images=False / --no-images for radar-only use)", "missing",
-                )
-            image = cv2.imread(str(img_path), cv2.IMREAD_COLOR)
-            if image is None:
-                raise DataFormatError(img_path, "image", f"a decodable {self.spec.image_ext} image",
-                                      "unreadable data")
+            image = read_image(
+                img_path, f"an existing {self.spec.image_ext} camera image (open the dataset with images=False / "
+                "--no-images for radar-only use)", self.spec.image_ext,
+            )
             size = (image.shape[1], image.shape[0])
         else:
-            size = read_image_size(img_path) if img_path.exists() else None
-            size = size or self.fallback_image_size
+            size = self.read_image_size(fid)
+        from lxl.geometry import camera_to_radar_boxes
+        from lxl.types import Sample
+
         boxes = camera_to_radar_boxes(labels.location, labels.dims_hwl, labels.rotation_y, calib.cam_T_radar)
         return Sample(
             frame_id=fid,
@@ -285,6 +491,7 @@ class VoDDataset(KittiLayoutDataset):
     """
 
     spec = VOD
+    release_folder = "view_of_delft_PUBLIC"
 
     @classmethod
     def _resolve_root(cls, root: Path) -> Path:
@@ -301,7 +508,7 @@ class VoDDataset(KittiLayoutDataset):
 
     def calib_path(self, fid: str) -> Path:
         p = self.root / self.radar / "training" / "calib" / f"{fid}.txt"
-        if not p.exists():
+        if not _exists_or_link(p):  # a broken link is reported, not replaced by the fallback
             fallback = self.root / "radar" / "training" / "calib" / f"{fid}.txt"
             if fallback.exists():
                 return fallback
@@ -321,6 +528,7 @@ class TJ4DDataset(KittiLayoutDataset):
     """TJ4DRadSet (``TJ4DRadSet_4DRadar/``): 6-digit ids, radar in ``training/velodyne``, PNG images."""
 
     spec = TJ4D
+    release_folder = "TJ4DRadSet_4DRadar"
 
     @classmethod
     def _resolve_root(cls, root: Path) -> Path:

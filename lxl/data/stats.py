@@ -71,8 +71,13 @@ def load_or_compute_stats(
     """Stats of ``ds`` from the cache, computing and caching them (atomically) when absent or stale."""
     cache_dir = Path(cache_dir) if cache_dir else default_cache_dir()
     path = cache_dir / "stats" / f"{ds.spec.name}-{ds.split}-{_cache_key(ds)}.json"
-    if path.exists() and not recompute:
-        return json.loads(path.read_text()), path
+    if path.is_file() and not recompute:
+        try:
+            cached = json.loads(path.read_text())
+        except (OSError, ValueError):  # an unreadable cache entry is recomputed (and replaced)
+            cached = None
+        if isinstance(cached, dict) and {"mean", "std"} <= set(cached):
+            return cached, path
     stats = compute_feature_stats(ds, progress=progress)
     write_json_atomic(path, stats)
     return stats, path

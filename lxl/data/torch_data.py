@@ -15,7 +15,7 @@ from torch.utils.data import Dataset
 
 from lxl.types import Batch, Sample
 
-# VoD-train image statistics used by LXL (BGR order, 0-255), see ../shared/notes/MODEL.md section 1.1.
+# VoD-train image statistics used by LXL (BGR order, 0-255; the paper's "Training Details").
 VOD_IMAGE_MEAN = (147.666, 135.721, 106.998)
 VOD_IMAGE_STD = (71.947, 71.020, 66.431)
 

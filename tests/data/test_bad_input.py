@@ -1,12 +1,18 @@
 """Every malformed input fails with one clear message naming the file (and line) and what was expected."""
 
+import errno
+import io
+import os
+import re
 import shutil
 
+import cv2
 import numpy as np
 import pytest
 
 from lxl.data import open_dataset
 from lxl.data.cli import main as lxl_data
+from lxl.data.readers import image_problem, read_image
 from lxl.errors import DataFormatError
 
 
@@ -176,3 +182,228 @@ def test_check_prints_a_summary(synth_vod, capsys):
     out = capsys.readouterr().out
     assert "frames    3" in out and "points    per frame" in out and "484x304 (3 frames)" in out
     assert "Car" in out and out.strip().endswith("ok")
+
+
+# --- a path that is not a readable file ----------------------------------------------------------------------
+
+# (path of frame 00000 inside the synthetic VoD copy, the field the message names)
+FRAME_FILES = {
+    "radar": ("radar_5frames/training/velodyne/00000.bin", "file"),
+    "label": ("lidar/training/label_2/00000.txt", "file"),
+    "calib": ("radar_5frames/training/calib/00000.txt", "file"),
+    "image": ("lidar/training/image_2/00000.jpg", "image"),
+    "tags": ("lidar/training/tags/00000.json", "tags"),
+}
+
+
+def _expect_one_line(root, capsys, pattern, *extra):
+    """Both the reader and ``lxl-data check`` fail with one line matching ``pattern``."""
+    with pytest.raises(DataFormatError, match=pattern):
+        ds = open_dataset(root, "vod", split="train", images="--no-images" not in extra)
+        ds.load(FID)
+    code, err = _check(root, capsys, *extra)
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err and re.search(pattern, err), err
+    return err
+
+
+@pytest.mark.parametrize("kind", sorted(FRAME_FILES))
+def test_a_directory_where_a_file_is_expected(vod, capsys, kind):
+    rel, field = FRAME_FILES[kind]
+    p = vod / rel
+    p.unlink()
+    p.mkdir()
+    _expect_one_line(vod, capsys, rf"{re.escape(rel)}: {field}: expected .*, got a directory$")
+
+
+def test_a_directory_where_the_split_file_is_expected(vod, capsys):
+    p = vod / "lidar" / "ImageSets" / "train.txt"
+    p.unlink()
+    p.mkdir()
+    _expect_one_line(vod, capsys, r"ImageSets/train\.txt: split file: expected an existing .*, got a directory$")
+
+
+@pytest.mark.parametrize("kind", sorted(FRAME_FILES))
+def test_a_symbolic_link_loop(vod, capsys, kind):
+    rel, field = FRAME_FILES[kind]
+    p = vod / rel
+    p.unlink()
+    p.symlink_to(p.name)  # points at itself
+    _expect_one_line(vod, capsys, rf"{re.escape(rel)}: {field}: expected .*, got a symbolic link loop$")
+
+
+@pytest.mark.parametrize("kind", sorted(FRAME_FILES))
+def test_a_dangling_symbolic_link(vod, capsys, kind):
+    rel, field = FRAME_FILES[kind]
+    p = vod / rel
+    p.unlink()
+    p.symlink_to("/nonexistent/elsewhere")
+    _expect_one_line(vod, capsys, rf"{re.escape(rel)}: {field}: expected .*, got a dangling symbolic link "
+                     r"\(to /nonexistent/elsewhere\)$")
+
+
+def test_a_fifo_where_a_file_is_expected(vod, capsys):
+    rel, _ = FRAME_FILES["radar"]
+    (vod / rel).unlink()
+    os.mkfifo(vod / rel)  # reading it would block forever
+    _expect_one_line(vod, capsys, rf"{re.escape(rel)}: file: expected .*, got not a regular file")
+
+
+@pytest.fixture()
+def unreadable(monkeypatch):
+    """Make a file unreadable: chmod 000, or (as root, who may read anything) an open() that is refused."""
+
+    def make(path):
+        if os.geteuid() != 0:
+            path.chmod(0)
+            return
+        target = os.path.realpath(path)
+        real_open = io.open
+
+        def refusing_open(file, *a, **k):
+            if isinstance(file, (str, os.PathLike)) and os.path.realpath(file) == target:
+                raise PermissionError(errno.EACCES, "Permission denied", str(file))
+            return real_open(file, *a, **k)
+
+        monkeypatch.setattr(io, "open", refusing_open)
+
+    return make
+
+
+@pytest.mark.parametrize("kind", sorted(FRAME_FILES))
+def test_an_unreadable_file(vod, capsys, unreadable, kind):
+    rel, field = FRAME_FILES[kind]
+    unreadable(vod / rel)
+    _expect_one_line(vod, capsys, rf"{re.escape(rel)}: {field}: expected .*, got an unreadable file "
+                     r"\(permission denied\)$")
+
+
+def test_an_unreadable_split_file(vod, capsys, unreadable):
+    unreadable(vod / "lidar" / "ImageSets" / "train.txt")
+    _expect_one_line(vod, capsys, r"ImageSets/train\.txt: split file: expected .*, got an unreadable file "
+                     r"\(permission denied\)$")
+
+
+@pytest.mark.parametrize(("kind", "field"), [("calib", "file"), ("tags", "tags")])
+def test_binary_content_in_a_text_file(vod, capsys, kind, field):
+    rel, _ = FRAME_FILES[kind]
+    (vod / rel).write_bytes(b"P0: \xff\xfe\x00 binary\n")
+    _expect_one_line(vod, capsys, rf"{re.escape(rel)}: {field}: expected .*, got binary content")
+
+
+def test_a_missing_dataset_root(tmp_path, capsys):
+    with pytest.raises(DataFormatError, match=r"nowhere: dataset root: expected an existing view_of_delft_PUBLIC "
+                       r"folder .*, got missing"):
+        open_dataset(tmp_path / "nowhere", "vod")
+    code, err = _check(tmp_path / "nowhere", capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and "dataset root" in err
+
+
+# --- images -----------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture()
+def real_vod_copy(real_vod, tmp_path):
+    dst = tmp_path / "real"
+    shutil.copytree(real_vod, dst, symlinks=True)
+    return dst
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.999])
+def test_a_truncated_real_jpeg(real_vod_copy, capsys, keep):
+    p = real_vod_copy / "lidar" / "training" / "image_2" / "00549.jpg"
+    data = p.read_bytes()
+    p.write_bytes(data[: int(len(data) * keep)])
+    assert cv2.imread(str(p)) is not None  # OpenCV only warns ("Premature end of JPEG file"): decodes grey
+    pattern = r"image_2/00549\.jpg: image: expected a complete \.jpg image, got a truncated JPEG"
+    with pytest.raises(DataFormatError, match=pattern):
+        open_dataset(real_vod_copy, "vod", radar="radar").load("00549")
+    code = lxl_data(["check", "--root", str(real_vod_copy), "--dataset", "vod", "--radar", "radar", "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and re.search(pattern, err), err
+    # radar-only use reads the size from the intact header
+    s = open_dataset(real_vod_copy, "vod", radar="radar", images=False).load("00549")
+    assert s.image_size == (1936, 1216)
+
+
+def test_complete_jpegs_of_every_kind_are_accepted(real_vod, tmp_path):
+    img = cv2.imread(str(real_vod / "lidar" / "training" / "image_2" / "00549.jpg"))
+    variants = {
+        "baseline": cv2.imencode(".jpg", img)[1].tobytes(),
+        "progressive": cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])[1].tobytes(),
+        "restart markers": cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_RST_INTERVAL, 4])[1].tobytes(),
+        "trailing bytes": cv2.imencode(".jpg", img)[1].tobytes() + b"\x00\x00extra",
+    }
+    for name, data in variants.items():
+        assert image_problem(data) is None, name
+        assert "truncated JPEG" in image_problem(data[:-100]), name
+    p = tmp_path / "x.jpg"
+    p.write_bytes(variants["progressive"])
+    assert read_image(p, "an image", ".jpg").shape == img.shape
+
+
+def test_a_truncated_or_corrupt_png(synth_tj4d, tmp_path, capsys):
+    root = tmp_path / "t"
+    shutil.copytree(synth_tj4d, root, symlinks=True)
+    p = root / "training" / "image_2" / "000000.png"
+    data = p.read_bytes()
+    assert image_problem(data) is None
+    p.write_bytes(data[:-30])
+    pattern = r"image_2/000000\.png: image: expected a complete \.png image, got a truncated PNG"
+    with pytest.raises(DataFormatError, match=pattern):
+        open_dataset(root, "tj4d").load("000000")
+    code = lxl_data(["check", "--root", str(root), "--dataset", "tj4d", "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and re.search(pattern, err), err
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 0xFF
+    p.write_bytes(bytes(flipped))
+    with pytest.raises(DataFormatError, match=r"got a corrupt PNG \('IDAT' chunk at byte \d+: CRC mismatch\)"):
+        open_dataset(root, "tj4d").load("000000")
+
+
+def test_radar_only_mode_does_not_guess_the_size_of_a_broken_image(vod, capsys):
+    (vod / "lidar" / "training" / "image_2" / f"{FID}.jpg").write_bytes(b"not a jpeg")
+    _expect_one_line(vod, capsys, r"image_2/00000\.jpg: image: expected a \.jpg image whose header gives its size, "
+                     r"got unreadable data$", "--no-images")
+
+
+# --- split files --------------------------------------------------------------------------------------------
+
+
+def test_duplicate_ids_in_a_split_file(vod, capsys):
+    split = vod / "lidar" / "ImageSets" / "train.txt"
+    split.write_text("00000\n00001\n\n00000\n")
+    pattern = r"ImageSets/train\.txt:4: frame id: expected each frame once, got '00000' again \(first on line 1\)$"
+    with pytest.raises(DataFormatError, match=pattern):
+        open_dataset(vod, "vod", split="train")
+    code, err = _check(vod, capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and re.search(pattern, err), err
+    # the same frame written with and without its zero padding
+    split.write_text("1\n00001\n")
+    with pytest.raises(DataFormatError, match=r"train\.txt:2: frame id: expected each frame once, got '00001' "
+                       r"again \(first on line 1\)"):
+        open_dataset(vod, "vod", split="train")
+
+
+@pytest.mark.parametrize("line", ["00000 00001", "# comment", "00001.bin", "-0001", "123456", "0x1f",
+                                  "\u0660\u0661", "１２"])
+def test_garbage_split_lines(vod, capsys, line):
+    (vod / "lidar" / "ImageSets" / "train.txt").write_text(f"00000\n{line}\n")
+    with pytest.raises(DataFormatError, match=r"ImageSets/train\.txt:2: frame id: expected an integer id of at "
+                       r"most 5 digits, got "):
+        open_dataset(vod, "vod", split="train")
+    code, err = _check(vod, capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and "train.txt:2: frame id" in err
+
+
+def test_binary_split_file(vod, capsys):
+    (vod / "lidar" / "ImageSets" / "train.txt").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    _expect_one_line(vod, capsys, r"ImageSets/train\.txt: split file: expected .*, got binary content")
+
+
+def test_a_split_listing_a_frame_without_files(vod, capsys):
+    (vod / "lidar" / "ImageSets" / "train.txt").write_text("00000\n00999\n")
+    code, err = _check(vod, capsys)
+    assert code == 2 and len(err.splitlines()) == 1
+    assert re.search(r"00999\.txt: file: expected an existing calibration file, got missing$", err), err

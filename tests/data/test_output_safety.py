@@ -118,17 +118,17 @@ def test_missing_and_empty_folders_are_created_and_the_manifest_comes_first(tmp_
     # an empty folder (made by the user) is fine
     (tmp_path / "empty").mkdir()
     assert generate_dataset(tmp_path / "empty", SynthConfig(**SMALL), progress=False).exists()
-    # a missing one (with missing parents) too; interrupt it at the first frame
+    # a missing one (with missing parents) too; interrupt it right after its first write
     root = tmp_path / "a" / "b"
 
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(synthetic, "_write_frame", boom)
+    monkeypatch.setattr(synthetic._Layout, "dirs", boom)  # the dataset's folders come next
     with pytest.raises(KeyboardInterrupt):
         generate_dataset(root, SynthConfig(**SMALL), progress=False)
     assert json.loads((root / MANIFEST).read_text()) == json.loads(json.dumps(asdict(SynthConfig(**SMALL))))
-    assert sorted(p.name for p in root.rglob("*") if p.is_file()) == [MANIFEST]
+    assert os.listdir(root) == [MANIFEST]
     monkeypatch.undo()
     # the interrupted folder holds our manifest: the next run resumes and completes it
     generate_dataset(root, SynthConfig(**SMALL), progress=False)

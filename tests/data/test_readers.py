@@ -146,3 +146,11 @@ def test_radar_only_mode_reads_the_image_size_from_the_header(synth_vod):
 def test_samples_come_in_split_file_order(synth_vod):
     ds = open_dataset(synth_vod, "vod", split="val")
     assert [s.frame_id for s in ds] == ds.frame_ids == ["00009", "00010", "00011"]
+
+
+def test_the_readers_import_without_torch():
+    import subprocess
+    import sys
+
+    code = "import sys, lxl.data.readers; sys.exit('torch' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0

@@ -1,5 +1,6 @@
 """Training/evaluation transforms, feature statistics and the torch loading path."""
 
+import json
 import os
 import stat
 
@@ -142,6 +143,28 @@ def test_stats_cache_lives_outside_a_read_only_dataset(synth_vod, tmp_path):
     p.write_bytes(p.read_bytes()[: 28 * 10])
     _, path3 = load_or_compute_stats(ds, cache, progress=False)
     assert path3 != path
+
+
+@pytest.mark.parametrize("content", ["", "{not json", "[1, 2]", '{"mean": {}}'])
+def test_a_broken_stats_cache_entry_is_recomputed(synth_vod, tmp_path, content):
+    ds = open_dataset(synth_vod, "vod", split="train", images=False)
+    cache = tmp_path / "cache"
+    ref, path = load_or_compute_stats(ds, cache, progress=False)
+    path.write_text(content)
+    again, path2 = load_or_compute_stats(ds, cache, progress=False)
+    assert path2 == path and again == ref
+    assert json.loads(path.read_text()) == ref  # and the entry is repaired
+
+
+def test_stats_cache_follows_the_umask(synth_vod, tmp_path):
+    ds = open_dataset(synth_vod, "vod", split="train", images=False)
+    old = os.umask(0o027)
+    try:
+        _, path = load_or_compute_stats(ds, tmp_path / "cache", progress=False)
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o640
+    assert stat.S_IMODE(path.parent.stat().st_mode) == 0o750
 
 
 def _pipeline(classes=("Car", "Pedestrian", "Cyclist")):
