@@ -133,7 +133,7 @@ def parse_label_file(
     except UnicodeDecodeError:
         raise DataFormatError(path, "file", "a text file", "binary content") from None
     lines = text.splitlines()
-    fast = _parse_fast(lines, text)
+    fast = _parse_fast(lines)
     if fast is not None:
         names, a, linenos = fast
         ncols_seen = a.shape[1] + 1
@@ -164,30 +164,33 @@ def parse_label_file(
     )
 
 
-def _parse_fast(lines: list[str], text: str) -> tuple[list[str], np.ndarray, np.ndarray] | None:
-    """The common case in C speed: every non-blank line has the same 15 or 16 columns and numbers where
+def _zero(_text: str) -> float:
+    return 0.0
+
+
+def _parse_fast(lines: list[str]) -> tuple[list[str], np.ndarray, np.ndarray] | None:
+    """The common case at C speed: every non-blank line has the same 15 or 16 columns and numbers where
     numbers belong. Returns ``(names, (K, n - 1) values, (K,) line numbers)``, or None for anything else
     (:func:`_parse_slow` then parses the file again and names the problem)."""
-    tokens = text.split()
     first = next((ln.split() for ln in lines if ln.strip()), None)
-    if first is None or len(first) not in (15, 16) or len(tokens) % len(first):
+    if first is None or len(first) not in (15, 16):
         return None
     n = len(first)
-    try:
+    try:  # numpy checks that every row has the same number of columns; the name column is skipped
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            a = np.loadtxt(lines, dtype=np.float64, usecols=range(1, n), ndmin=2, comments=None)
-    except ValueError:  # a non-number, or a line with fewer columns
+            a = np.loadtxt(lines, dtype=np.float64, converters={0: _zero}, ndmin=2, comments=None)
+    except ValueError:  # a non-number, or a line with another column count
         return None
-    if a.shape[0] * n != len(tokens):  # a line with more columns than the first
+    heads = [ln.split(None, 1) for ln in lines]
+    names = [h[0] for h in heads if h]
+    if a.shape != (len(names), n):
         return None
-    if a.shape[0] == len(lines):
+    if len(names) == len(lines):
         linenos = np.arange(1, len(lines) + 1, dtype=np.int64)
     else:  # blank lines in between
-        linenos = np.asarray([i for i, ln in enumerate(lines, start=1) if ln.split()], dtype=np.int64)
-        if len(linenos) != a.shape[0]:
-            return None
-    return tokens[0::n], a, linenos
+        linenos = np.asarray([i for i, h in enumerate(heads, start=1) if h], dtype=np.int64)
+    return names, a[:, 1:], linenos
 
 
 def _parse_slow(path: Path, lines: list[str], classes: tuple[str, ...] | None):
