@@ -198,6 +198,19 @@ def test_ensure_dataset_refuses_a_real_dataset_under_a_synthetic_config(tmp_path
     assert _snapshot(real_copy) == before
 
 
+def test_ensure_dataset_refuses_a_real_tj4d_dataset_too(tmp_path, real_tj4d):
+    from lxl.data.pipeline import ensure_dataset
+
+    root = tmp_path / "TJ4DRadSet_4DRadar"
+    shutil.copytree(real_tj4d, root, symlinks=True)
+    before = _snapshot(root)
+    for overrides in ([], ["dataset=tj4d_synth"]):
+        with pytest.raises(DataFormatError, match=r"TJ4DRadSet_4DRadar: dataset\.root: expected a folder for the "
+                           r"synthetic .* got a real TJ4DRadSet dataset; for real data use dataset=vod .*tj4d"):
+            ensure_dataset(_cfg(tmp_path, *overrides, f"dataset.root={root}"), progress=False)
+    assert _snapshot(root) == before
+
+
 def test_ensure_dataset_refuses_other_non_empty_folders(tmp_path):
     from lxl.data.pipeline import ensure_dataset
 
@@ -245,6 +258,7 @@ def test_lxl_train_with_a_real_dataset_root_but_no_dataset_choice_touches_nothin
     p = subprocess.run([sys.executable, "-m", "lxl.train", "experiment=smoke", f"paths.output_dir={tmp_path}/out",
                         f"dataset.root={real_copy}", "tracking.enabled=false"],
                        capture_output=True, text=True, env=lxl_env, timeout=300)
-    assert p.returncode != 0
-    assert f"{real_copy}: dataset.root: expected a folder for the synthetic vod dataset" in p.stdout + p.stderr
+    assert p.returncode == 2
+    assert f"lxl-train: error: {real_copy}: dataset.root: expected a folder for the synthetic vod dataset" in p.stderr
+    assert "Traceback" not in p.stderr
     assert _snapshot(real_copy) == before
