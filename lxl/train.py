@@ -613,10 +613,10 @@ def run(cfg: DictConfig) -> dict | None:
         raise SystemExit(128 + e.signum) from None
     except Exception as e:
         user_error = isinstance(e, USER_ERRORS)
-        if user_error:
-            log.error("run failed: %s", e)
-        else:
+        if not user_error:
             log.exception("run failed: %s", e)
+        elif multirun:  # a single run's user error is the one line printed below
+            log.error("run failed: %s", e)
         record_failure(cfg, tracker, dist, e)
         # the error beside the run: a crash, or any failure of a multirun job (whose stderr nobody reads); a
         # single run's user error is the one line on stderr (and never lands in a folder that holds a run)
