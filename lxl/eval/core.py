@@ -181,6 +181,54 @@ def _reach(cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return centre, radius, np.abs(centre).max(axis=1) + radius
 
 
+def near_pairs(objs: ObjectSet, frames: range, gt_cam: np.ndarray, dt_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Same-frame (detection, ground truth) pairs of ``frames`` whose footprints may overlap.
+
+    A pair is kept unless the circumscribed circles of the two footprints are apart by a safe margin
+    (``dist > r_gt + r_dt + 1e-3 + 1e-5 * scale``): for the others the devkit finds no intersection vertex and
+    their overlap is exactly 0. Candidates come from a window on camera z around each ground truth (detections
+    sorted by frame, then z), so the (D x G) pairs of a frame are not all enumerated.
+
+    Args:
+        objs: all frames. frames: consecutive frame indices.
+        gt_cam, dt_cam: (G, 7), (D, 7) camera boxes as the IoU sees them (``x, y, z, l, h, w, ry``).
+
+    Returns:
+        ``(dt (P,), gt (P,))`` global indices (no particular order).
+    """
+    g_c, g_r, g_s = _reach(gt_cam)
+    d_c, d_r, d_s = _reach(dt_cam)
+    g0, g1 = np.searchsorted(objs.gt_frame, [frames.start, frames.stop])
+    d0, d1 = np.searchsorted(objs.dt_frame, [frames.start, frames.stop])
+    gi, di = np.arange(g0, g1), np.arange(d0, d1)
+    if not gi.size or not di.size:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    finite = all(np.isfinite(v).all() for v in (g_c[gi], g_r[gi], g_s[gi], d_c[di], d_r[di], d_s[di]))
+    if finite:
+        gz, dz = g_c[gi, 1], d_c[di, 1]
+        half = g_r[gi] + d_r[di].max() + 1e-3 + 1e-5 * (g_s[gi] + d_s[di].max())  # >= every pair's limit
+        span = max(float(np.abs(gz).max() + half.max()), float(np.abs(dz).max()))
+        big = 4.0 * span + 4.0  # frames far apart on the key axis
+        key = (objs.dt_frame[di] - frames.start) * big + dz
+        order = np.argsort(key, kind="stable")
+        key = key[order]
+        q = (objs.gt_frame[gi] - frames.start) * big + gz
+        tol = 1e-3 + 1e-12 * (abs(q).max() + big)  # float rounding of the keys, generously
+        lo = np.searchsorted(key, q - half - tol, side="left")
+        hi = np.searchsorted(key, q + half + tol, side="right")
+        cnt = hi - lo
+        total = int(cnt.sum())
+        local = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        pgt = np.repeat(gi, cnt)
+        pdt = di[order[np.repeat(lo, cnt) + local]]
+    else:  # non-finite boxes: every pair (the test below keeps the non-finite ones, as before)
+        pdt, pgt = frame_pairs(objs, frames)
+    dx, dzz = g_c[pgt, 0] - d_c[pdt, 0], g_c[pgt, 1] - d_c[pdt, 1]
+    lim = g_r[pgt] + d_r[pdt] + 1e-3 + 1e-5 * (g_s[pgt] + d_s[pdt])
+    near = np.flatnonzero(~(dx * dx + dzz * dzz > lim * lim))  # NaN-safe: keeps non-finite pairs
+    return pdt[near], pgt[near]
+
+
 def compute_overlaps(
     objs: ObjectSet, metrics: tuple[str, ...] = mn.BOX_METRICS, legacy_103: bool = False
 ) -> dict[str, SparseOverlaps]:
@@ -205,19 +253,13 @@ def compute_overlaps(
     d7 = iou_mod.detection_boxes_for_iou(objs.dt_cam, legacy_103)
     g5_all, d5_all = objs.gt_cam[:, [0, 2, 3, 5, 6]], d7[:, [0, 2, 3, 5, 6]]  # (N, 5) x, z, l, w, ry
     x5_all = objs.dt_cam[:, [0, 2, 3, 5, 6]]  # the detections as written (exact metrics)
-    g_c, g_r, g_s = _reach(objs.gt_cam)
-    d_c, d_r, d_s = _reach(d7)  # the legacy shift rotates only: same centres and radii
     if official:  # float32 footprint corners once per box (the devkit's rbbox_to_corners), gathered per pair
         g_corners, d_corners = iou_mod.footprint_corners_f32(g5_all), iou_mod.footprint_corners_f32(d5_all)
     dtb = objs.dt_bbox + (0.01 if legacy_103 else 0.0)
     parts: dict[str, list[SparseOverlaps]] = {m: [] for m in metrics}
     for frames in _frame_chunks(objs):
-        pdt, pgt = frame_pairs(objs, frames)
-        if box:
-            dx, dz = g_c[pgt, 0] - d_c[pdt, 0], g_c[pgt, 1] - d_c[pdt, 1]
-            lim = g_r[pgt] + d_r[pdt] + 1e-3 + 1e-5 * (g_s[pgt] + d_s[pdt])
-            near = np.flatnonzero(~(dx * dx + dz * dz > lim * lim))  # NaN-safe: keeps non-finite pairs
-            bdt, bgt = pdt[near], pgt[near]
+        if box:  # the legacy shift rotates only: same centres and radii
+            bdt, bgt = near_pairs(objs, frames, objs.gt_cam, d7)
         if exact:  # the same near pairs (the circle test holds for any exact geometry too)
             x_inter = iou_mod.exact_intersection_area_pairs(g5_all[bgt], x5_all[bdt])
             xz = np.flatnonzero(x_inter > 0)
@@ -238,6 +280,7 @@ def compute_overlaps(
             if mn.METRIC_3D in metrics:
                 parts[mn.METRIC_3D].append(_sparse(odt, ogt, iou_mod.iou_3d_pairs(objs.gt_cam[ogt], d7[odt], inter)))
         if mn.METRIC_2D in metrics:
+            pdt, pgt = frame_pairs(objs, frames)
             parts[mn.METRIC_2D].append(_sparse(pdt, pgt, iou_mod.iou_2d_pairs(objs.gt_bbox[pgt], dtb[pdt])))
     return {m: _concat(p) for m, p in parts.items()}
 

@@ -9,6 +9,7 @@ Comparisons are ``==`` on floats: bit-identical, not approximately equal.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 from pathlib import Path
@@ -202,3 +203,40 @@ def test_ground_truth_against_itself_is_100_with_the_exact_iou(goldens):
     assert res["meta"]["iou"] == "exact"
     # the legacy wheel's +0.01 on rotation_y happens to hide the quirk on this set
     assert goldens["vod_self"]["legacy"]["official"]["entire_area"]["Car_3d_all"] == 100.0
+
+
+def test_near_pairs_are_exactly_the_circle_test_pairs():
+    """The z-window candidate search finds exactly the pairs the all-pairs circle test keeps."""
+    from lxl.eval import core
+    from lxl.eval.bench import make_vod_like_set
+
+    gt, pred = make_vod_like_set(n_frames=40, n_gt=15, n_dets=30, seed=4)
+    fid = sorted(gt)[3]  # a huge box and a DontCare-sized one in one frame
+    lab = pred[fid]
+    dims = lab.dims_hwl.copy()
+    dims[0] = [3.0, 80.0, 120.0]
+    dims[1] = [-1.0, -1.0, -1.0]
+    pred[fid] = dataclasses.replace(lab, dims_hwl=dims)
+    objs = core.ObjectSet.from_labels(sorted(pred), gt, pred)
+
+    def brute(o, frames):
+        pdt, pgt = core.frame_pairs(o, frames)
+        gc, gr, gs = core._reach(o.gt_cam)
+        dc, dr, ds = core._reach(o.dt_cam)
+        dx, dz = gc[pgt, 0] - dc[pdt, 0], gc[pgt, 1] - dc[pdt, 1]
+        lim = gr[pgt] + dr[pdt] + 1e-3 + 1e-5 * (gs[pgt] + ds[pdt])
+        keep = ~(dx * dx + dz * dz > lim * lim)
+        return set(zip(pdt[keep].tolist(), pgt[keep].tolist()))
+
+    for frames in (range(0, 40), range(5, 9), range(3, 4)):
+        dt, gt_i = core.near_pairs(objs, frames, objs.gt_cam, objs.dt_cam)
+        got = list(zip(dt.tolist(), gt_i.tolist()))
+        assert len(got) == len(set(got)) and set(got) == brute(objs, frames)
+    assert len(brute(objs, range(0, 40))) > 500
+    # a non-finite box (in-memory labels are not checked): every pair of its frame is tested, as before
+    loc = pred[fid].location.copy()
+    loc[2, 0] = np.nan
+    pred[fid] = dataclasses.replace(pred[fid], location=loc)
+    objs = core.ObjectSet.from_labels(sorted(pred), gt, pred)
+    dt, gt_i = core.near_pairs(objs, range(0, 40), objs.gt_cam, objs.dt_cam)
+    assert set(zip(dt.tolist(), gt_i.tolist())) == brute(objs, range(0, 40))
