@@ -1,4 +1,4 @@
-"""KITTI-style text files shared by VoD and TJ4DRadSet: labels (camera frame), calibration, split files.
+"""KITTI-style text files shared by VoD and TJ4DRadSet: labels (camera frame) and calibration.
 
 Used by the dataset readers, by the evaluator (ground truth and predictions) and by the prediction
 writer, so that every one of them parses and fails the same way. This module (like the whole evaluation
@@ -12,7 +12,6 @@ positives inside it). Code that wants objects only uses :meth:`KittiLabels.witho
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from dataclasses import dataclass
@@ -351,49 +350,3 @@ def format_calib(img_T_cam: np.ndarray, cam_T_radar: np.ndarray, imu_key: str = 
     lines.append(f"Tr_velo_to_cam: {row(cam_T_radar[:3, :])}")
     lines.append(f"{imu_key}: ")
     return "\n".join(lines) + "\n"
-
-
-def read_split(path: str | Path, digits: int) -> list[str]:
-    """Frame ids of a split file (``ImageSets/val.txt``: one integer id a line), zero-padded to ``digits``.
-
-    Raises:
-        DataFormatError: a missing file, or a line that is not an integer of at most ``digits`` digits.
-    """
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise DataFormatError(path, "split file", "an existing ImageSets/<split>.txt", "missing") from None
-    except IsADirectoryError:
-        raise DataFormatError(path, "split file", "an ImageSets/<split>.txt file", "a directory") from None
-    except UnicodeDecodeError:
-        raise DataFormatError(path, "split file", "a text file of frame ids", "binary content") from None
-    ids = []
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
-        if not s:
-            continue
-        if not s.isdigit() or len(s) > digits:
-            raise DataFormatError(path, "frame id", f"an integer id of at most {digits} digits", repr(s),
-                                  line=lineno)
-        ids.append(s.zfill(digits))
-    return ids
-
-
-def read_tags(path: str | Path) -> dict[str, str]:
-    """Optional per-frame tags: a JSON object of string -> string; ``{}`` when the file is absent.
-
-    Raises:
-        DataFormatError: invalid JSON, or not an object of string values.
-    """
-    path = Path(path)
-    if not path.exists():
-        return {}
-    try:
-        obj = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise DataFormatError(path, "tags", "a JSON object of string values", f"invalid JSON ({e.msg})",
-                              line=e.lineno) from None
-    if not isinstance(obj, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in obj.items()):
-        raise DataFormatError(path, "tags", "a JSON object of string values", type(obj).__name__)
-    return obj

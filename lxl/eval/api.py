@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lxl.data.kitti import KittiLabels, parse_label_file, read_split, read_tags
+from lxl.data.kitti import KittiLabels, parse_label_file
 from lxl.errors import DataFormatError
 from lxl.eval import metric_names as mn
 from lxl.eval.core import AP_FUNCTIONS, ObjectSet, compute_curve, compute_overlaps, dontcare_hits
@@ -123,6 +123,8 @@ def evaluate(
     proto = get_protocol(protocol)
     pred_ids = list_frame_ids(pred_dir)
     if isinstance(frames, (str, Path)):
+        from lxl.data.readers import read_split  # the datasets' split-file rules (imports OpenCV, not torch)
+
         expected = read_split(Path(frames), proto.id_digits)
     elif frames is not None:
         expected = [str(f) for f in frames]
@@ -138,6 +140,8 @@ def evaluate(
         tag_dir = Path(tags)
         if not tag_dir.is_dir():
             raise DataFormatError(tag_dir, "directory", "an existing folder of <id>.json tag files", "missing")
+        from lxl.data.readers import read_tags
+
         tags = {fid: read_tags(tag_dir / f"{fid}.json") for fid in pred_ids}
     return _evaluate(
         gts, preds, pred_ids, expected, proto, recall_points, distance_bins, tags, tag_key, strict,

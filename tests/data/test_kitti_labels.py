@@ -1,11 +1,11 @@
-"""The shared KITTI label parser: ``DontCare`` regions (GT and predictions), value checks, split / tag files."""
+"""The shared KITTI label parser: ``DontCare`` regions (GT and predictions), value checks, lazy ``lxl.data``."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from lxl.data.kitti import DONTCARE, KittiLabels, parse_label_file, read_split, read_tags
+from lxl.data.kitti import DONTCARE, KittiLabels, parse_label_file
 from lxl.errors import DataFormatError
 
 # KITTI's standard ignored-region line, and two objects.
@@ -90,24 +90,6 @@ def test_empty_and_missing_files(tmp_path):
     with pytest.raises(DataFormatError, match="expected an existing KITTI label file, got missing"):
         parse_label_file(tmp_path / "nope.txt")
     assert DONTCARE == "DontCare"
-
-
-def test_split_and_tag_files(tmp_path):
-    split = tmp_path / "val.txt"
-    split.write_text("12\n\n00007\n")
-    assert read_split(split, 5) == ["00012", "00007"]
-    split.write_text("1\nx2\n")
-    with pytest.raises(DataFormatError, match=r"val\.txt:2: frame id: expected an integer id of at most 5 digits"):
-        read_split(split, 5)
-    with pytest.raises(DataFormatError, match="split file: expected an existing ImageSets/<split>.txt"):
-        read_split(tmp_path / "missing.txt", 5)
-    tags = tmp_path / "t.json"
-    assert read_tags(tags) == {}
-    tags.write_text('{"lighting": "dark"}')
-    assert read_tags(tags) == {"lighting": "dark"}
-    tags.write_text('{"lighting": 3}')
-    with pytest.raises(DataFormatError, match="tags: expected a JSON object of string values"):
-        read_tags(tags)
 
 
 def test_lxl_data_names_load_on_first_use():

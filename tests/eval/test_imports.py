@@ -28,6 +28,17 @@ def test_evaluation_imports_and_runs_without_torch():
     assert out == {"code": 0, "after_import": [], "after_run": []}, proc.stderr
 
 
+def test_split_and_tags_read_through_the_readers_still_without_torch(tmp_path):
+    split = tmp_path / "val.txt"
+    split.write_text("1\n6\n")
+    script = ("import sys, lxl.eval.cli as c; code = c.main(['--gt', sys.argv[1], '--pred', sys.argv[2], '--quiet', "
+              "'--split', sys.argv[3], '--tags', sys.argv[4]]); print(code, 'torch' in sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", script, str(DATA / "vod_dontcare" / "gt"),
+                           str(DATA / "vod_dontcare" / "pred"), str(split), str(tmp_path)],
+                          capture_output=True, text=True, check=True)
+    assert proc.stdout.split() == ["0", "False"], proc.stderr
+
+
 def test_lxl_data_still_gives_the_readers():
     proc = subprocess.run(
         [sys.executable, "-c", "import sys, lxl.data; print('torch' in sys.modules); "
