@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from lxl.data.kitti import KittiCalib, KittiLabels, parse_calib_file, parse_label_file
+from lxl.data.kitti import DONTCARE, KittiCalib, KittiLabels, parse_calib_file, parse_label_file  # noqa: F401 (DONTCARE re-exported)
 from lxl.errors import DataFormatError
 
 if TYPE_CHECKING:  # lxl.types and lxl.geometry import torch: loaded where a sample is made (see load)
@@ -70,7 +70,6 @@ TJ4D = DatasetSpec(
 SPECS = {"vod": VOD, "tj4d": TJ4D}
 
 #: The KITTI name of an ignored image region: not an object, never a box of a sample.
-DONTCARE = "DontCare"
 
 
 # --------------------------------------------------------------------------------------- file access ---
@@ -448,10 +447,7 @@ class KittiLayoutDataset(Sequence["Sample"]):
         locations) are not objects: they never become boxes; :meth:`read_labels` still has them.
         """
         calib = self.read_calib(fid)
-        labels = self.read_labels(fid)
-        dontcare = np.fromiter((n == DONTCARE for n in labels.names), dtype=bool, count=len(labels))
-        if dontcare.any():
-            labels = labels.select(~dontcare)
+        labels = self.read_labels(fid).without_dontcare()
         points = read_points(self.points_path(fid), self.spec)
         img_path = self.image_path(fid)
         image = None
