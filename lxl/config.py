@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -135,6 +136,14 @@ def check_run_config(cfg: DictConfig) -> None:
     if cfg.dataset.get("synth") is None and not Path(str(root)).is_dir():
         raise ConfigError("dataset.root", f"the folder of a real {cfg.dataset.kind} dataset (no such folder)",
                           str(root))
+    strides = [int(v) for v in cfg.radar.get("second_strides", [])]
+    total = math.prod(strides) if strides else 1
+    pcr, ps = list(cfg.grid.pcr), list(cfg.grid.pillar_size)
+    n = [int(round((pcr[3] - pcr[0]) / ps[0])), int(round((pcr[4] - pcr[1]) / ps[1]))]
+    if any(v % total for v in n):
+        raise ConfigError("grid.pillar_size", f"a pillar size that divides the range grid.pcr into a multiple of "
+                          f"{total} pillars in x and y (the radar backbone's total stride)",
+                          f"{ps} -> {n[0]} x {n[1]} pillars")
     bins = tc.get("distance_bins")
     if bins is not None:
         b = list(bins)

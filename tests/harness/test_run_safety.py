@@ -133,6 +133,7 @@ def test_a_folder_in_use_is_refused_with_the_pid(tmp_path, smoke_data, lxl_env):
     ("trainer.device=tpu", "trainer.device"),
     ("trainer.distance_bins=[0,50,25]", "trainer.distance_bins"),
     ("image.checkpoint=/nonexistent/yolox_s.pth", "image.checkpoint"),
+    ("grid.pillar_size=[0.6,0.6]", "grid.pillar_size"),
 ])
 def test_configuration_mistakes_are_one_line(tmp_path, smoke_data, lxl_env, override, needle):
     t0 = time.time()
@@ -238,7 +239,8 @@ def test_a_multirun_into_used_folders_is_refused(finished, smoke_data, lxl_env, 
 def test_tj4d_trains_and_picks_its_best_checkpoint_by_its_own_region(tmp_path, lxl_env):
     """TJ4D results have within_50m / within_70m / all (no entire_area): training selects by within_70m."""
     out = tmp_path / "tj4d"
-    p = train(["experiment=smoke", "dataset=tj4d_synth", "grid=tj4d", f"paths.root={tmp_path}",
+    p = train(["experiment=smoke", "dataset=tj4d_synth", "grid=tj4d", "grid.pillar_size=[0.32,0.32]",
+               f"paths.root={tmp_path}",
                f"paths.output_dir={out}", f"paths.data_dir={tmp_path}/data", "dataset.synth.image_size=[320,240]",
                "dataset.image_scale=0.5", "trainer.max_steps=3", "trainer.epochs=2"], lxl_env)
     assert p.returncode == 0, p.stderr[-3000:]
