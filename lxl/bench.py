@@ -38,6 +38,12 @@ Protocol (also written into the output):
   glibc's defaults: every tensor of 32 MB or more is a fresh ``mmap`` whose first touch page-faults (~0.25 ms per
   MB on a 2-vCPU VM), which weighs on memory-bound ops (the lifts, in both implementations, and the height
   compression's 0.4 GB input at the paper config). The matmul / conv throughput is measured in such a process too.
+* Precision check (``--ap-steps``; skipped with ``--quick`` or when bf16 is unsupported): the ``small`` preset
+  trained in fp32 (400 steps) on the train split of a dedicated synthetic set (450 frames, >= 200 valid GT objects
+  of every class in the protocol's primary region, so that the official AP is not capped by the low-GT-count
+  quantisation), then evaluated on it with the same weights in fp32 and under bf16 autocast; the AP of every
+  region with >= 200 GT per class and the detections' agreement are judged against the explicit
+  ``PrecisionTolerance`` (``DEFAULT_PRECISION_TOLERANCE``), which the output records.
 """
 
 from __future__ import annotations
@@ -567,32 +573,74 @@ def run_subprocess(job: str, args: dict, malloc_env: dict[str, str]) -> dict:
 
 
 # --- precision check ---------------------------------------------------------------------------------------------
-def autocast_ap_check(data_dir: Path, steps: int = 150, frames: int = 8, preset: str = "small",
-                      dtype: torch.dtype = torch.bfloat16, device: str = "cpu", log=None) -> dict:
-    """Train the ``preset`` briefly on a few synthetic frames (fp32), then evaluate the SAME weights in fp32 and
-    under ``dtype`` autocast (``engine.predict_split(autocast_dtype=...)``) with the official VoD evaluation.
+@dataclasses.dataclass(frozen=True)
+class PrecisionTolerance:
+    """Acceptance thresholds of the low-precision check (explicit parameters: the caller passes them, and the
+    result records them).
 
-    The evaluation set is the training frames (as ``tests/test_overfit.py``): an overfit model has a clearly
-    non-zero AP, so a precision-induced drop would show.
-
-    Returns:
-        ``{"fp32": {region: {metric: AP}}, "<dtype>": {...}, "max_drop": points, "steps", "frames", "train_s"}``
-        for the VoD regions and the ``mAP_3d`` / ``mAP_bev`` / per-class 3D metrics.
+    Attributes:
+        max_ap_diff: largest allowed |AP fp32 - AP low| (points) of any class / metric of a compared region.
+        min_gt_per_class: a region is compared only when every class has at least this many valid GT objects there
+            (the primary region must): below ~40 the official R11 AP takes a handful of quantised values (at most
+            (matched thresholds) / 11), so two precisions agree whatever they detect.
+        min_fp32_primary: the fp32 headline mAP (``lxl.eval.metric_names.primary_score``) must reach this: an
+            untrained model detects nothing in either precision, which is no comparison.
+        min_matched_share: share of the fp32 detections (score >= ``score_min``) with a low-precision detection
+            within ``match_radius_m`` (BEV centre).
+        max_mean_score_diff: mean |score difference| of the matched detections.
+        max_mean_centre_shift_m: mean BEV centre shift of the matched detections (metres).
     """
-    from lxl.api import build_model, compose
+
+    max_ap_diff: float = 0.5
+    min_gt_per_class: int = 200
+    min_fp32_primary: float = 10.0
+    min_matched_share: float = 0.95
+    max_mean_score_diff: float = 0.02
+    max_mean_centre_shift_m: float = 0.05
+    score_min: float = 0.3
+    match_radius_m: float = 0.5
+
+
+# What lxl-bench checks by default (pass another PrecisionTolerance to autocast_ap_check to change it).
+DEFAULT_PRECISION_TOLERANCE = PrecisionTolerance()
+# The precision check's data: a synthetic VoD-layout set whose train split (75% of the frames) holds >= 200 valid
+# GT objects of every class in the entire annotated area (seed 1, 600 frames: 417 cars, 200 pedestrians and 219
+# cyclists in 450 frames), rendered directly at the small preset's network input size (484x304, image_scale 1).
+PRECISION_CHECK_DATA = {"frames": 600, "seed": 1, "image_size": (484, 304)}
+
+
+def precision_check_config(data_dir: Path, preset: str = "small", frames: int = PRECISION_CHECK_DATA["frames"],
+                           seed: int = PRECISION_CHECK_DATA["seed"],
+                           image_size: tuple[int, int] = PRECISION_CHECK_DATA["image_size"]):
+    """The config of the check: ``preset``, trained and evaluated on the train split of a dedicated synthetic set
+    (no flip augmentation); images rendered at the preset's input size."""
+    from lxl.api import compose
+
+    base = compose([f"experiment={preset}"])
+    scale = float(base.dataset.get("image_scale", 1.0))
+    w, h = (int(round(v * scale)) for v in base.dataset.synth.image_size)
+    if image_size is None:
+        image_size, scale = (w, h), 1.0
+    else:
+        scale = w / image_size[0]
+    return compose([f"experiment={preset}", f"paths.data_dir={data_dir}", f"dataset.synth.frames={frames}",
+                    f"dataset.synth.seed={seed}", f"dataset.synth.image_size=[{image_size[0]},{image_size[1]}]",
+                    f"dataset.image_scale={scale}", "dataset.val_split=train", "model.bev_flip_prob=0",
+                    "model.point_flip_prob=0"])
+
+
+def train_for_precision_check(cfg, steps: int, device: str = "cpu", lr: float = 2e-3, log=None):
+    """``steps`` fp32 AdamW steps (batch 2) on the config's train split; returns (model, eval set, seconds)."""
+    from lxl.api import build_model
     from lxl.data.pipeline import build_dataset, build_loader, ensure_dataset, feature_stats
-    from lxl.engine import evaluate_predictions, predict_split
 
     torch.manual_seed(0)
-    cfg = compose([f"experiment={preset}", f"paths.data_dir={data_dir}", f"dataset.synth.frames={frames}",
-                   "dataset.synth.seed=1", "dataset.val_split=train", "model.bev_flip_prob=0",
-                   "model.point_flip_prob=0"])
     ensure_dataset(cfg, progress=False)
     stats = feature_stats(cfg)
     train = build_dataset(cfg, "train", True, stats)
     loader = build_loader(cfg, train, batch_size=2, shuffle=True, generator=torch.Generator().manual_seed(0))
     model = build_model(cfg).train().to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=0.01)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.01)
     t0, step = time.perf_counter(), 0
     while step < steps:
         for batch in loader:
@@ -602,28 +650,137 @@ def autocast_ap_check(data_dir: Path, steps: int = 150, frames: int = 8, preset:
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
             opt.step()
             step += 1
+            if log and step % 100 == 0:
+                log(f"  AP check: step {step}/{steps}, loss {loss.item():.3f}")
             if step >= steps:
                 break
-    train_s = time.perf_counter() - t0
-    evalset = build_dataset(cfg, "train", False, stats)
-    out: dict = {"preset": preset, "steps": steps, "frames": frames, "train_s": round(train_s, 1)}
-    names = {None: "fp32", dtype: str(dtype).replace("torch.", "").replace("bfloat16", "bf16").replace("float16",
-                                                                                                      "fp16")}
-    preds_of = {}
-    for dt, key in names.items():
-        preds = predict_split(model, build_loader(cfg, evalset, 2, False), evalset.reader, device=device,
-                              progress=False, autocast_dtype=dt)
+    return model, build_dataset(cfg, "train", False, stats), time.perf_counter() - t0
+
+
+def precision_name(dtype: torch.dtype | None) -> str:
+    return {None: "fp32", torch.float32: "fp32", torch.bfloat16: "bf16", torch.float16: "fp16"}.get(
+        dtype, str(dtype).replace("torch.", ""))
+
+
+def compare_precisions(model, cfg, evalset, tolerance: PrecisionTolerance, dtype: torch.dtype = torch.bfloat16,
+                       device: str = "cpu", perturb_low: Callable[[torch.Tensor], torch.Tensor] | None = None,
+                       log=None) -> dict:
+    """Evaluate the SAME weights in fp32 and under ``dtype`` autocast (``engine.predict_split``) with the official
+    evaluation of the dataset's protocol, and judge the difference against ``tolerance``.
+
+    Args:
+        perturb_low: applied to the BEV features entering the detection head in the low-precision pass only
+            (a forward pre-hook); for tests that the check fails when the low-precision path is off.
+
+    Returns:
+        ``{"fp32": {region: {metric: AP}}, "<low>": {...}, "num_valid_gt": {region: {cls: n}},
+        "compared_regions": [...], "max_ap_diff": points, "detections": {...}, "checks": {name: {value, need, met}},
+        "passed": bool, "tolerance": {...}, "protocol", "primary_region", "compared": "<low>"}``
+    """
+    import numpy as np
+
+    from lxl.data.pipeline import build_loader
+    from lxl.engine import evaluate_predictions, predict_split
+    from lxl.eval.metric_names import META, META_NUM_VALID_GT, PROTOCOL_REGIONS, primary_region, primary_score
+
+    protocol = str(cfg.dataset.kind)
+    regions, primary = PROTOCOL_REGIONS[protocol], primary_region(protocol)
+    low = precision_name(dtype)
+    out: dict = {"protocol": protocol, "primary_region": primary, "compared": low,
+                 "tolerance": dataclasses.asdict(tolerance), "perturbed": perturb_low is not None}
+    preds_of, scores = {}, {}
+    for dt, key in ((None, "fp32"), (dtype, low)):
+        hook = None
+        if dt is not None and perturb_low is not None:
+            hook = model.head.register_forward_pre_hook(lambda mod, args: (perturb_low(args[0]), *args[1:]))
+        try:
+            t0 = time.perf_counter()
+            preds = predict_split(model, build_loader(cfg, evalset, 2, False), evalset.reader, device=device,
+                                  progress=False, autocast_dtype=dt)
+            out[f"predict_s_{key}"] = round(time.perf_counter() - t0, 1)
+        finally:
+            if hook is not None:
+                hook.remove()
         preds_of[key] = {fid: (p.boxes.copy(), p.scores.copy()) for fid, p in preds.items()}
-        metrics = evaluate_predictions(preds, evalset.reader)
+        metrics = evaluate_predictions(preds, evalset.reader, protocol=protocol)
+        out["num_valid_gt"] = metrics[META][META_NUM_VALID_GT]
+        scores[key] = primary_score(metrics, protocol)
         out[key] = {r: {k: round(float(v), 3) for k, v in metrics[r].items() if k.startswith("mAP") or
-                        k.endswith("_3d")} for r in ("entire_area", "roi")}
+                        k.endswith("_3d") or k.endswith("_bev")} for r in regions}
         if log:
-            log(f"  AP check {key}: {out[key]}")
-    low = names[dtype]
-    out["max_drop"] = max(out["fp32"][r][k] - out[low][r][k] for r in out["fp32"] for k in out["fp32"][r])
-    out["detections"] = detection_agreement(preds_of["fp32"], preds_of[low])
-    out["compared"] = low
+            log(f"  AP check {key}: {primary} mAP_3d {scores[key]:.2f}")
+    gt = out["num_valid_gt"]
+    out["frames"] = len(list(evalset.reader.frame_ids))
+    out["compared_regions"] = [r for r in regions if min(gt[r].values()) >= tolerance.min_gt_per_class]
+    diffs = [abs(out["fp32"][r][k] - out[low][r][k]) for r in out["compared_regions"] for k in out["fp32"][r]]
+    out["max_ap_diff"] = max(diffs) if diffs else math.nan
+    d = detection_agreement(preds_of["fp32"], preds_of[low], tolerance.score_min, tolerance.match_radius_m)
+    out["detections"] = d
+    t = tolerance
+    checks = {
+        f"min valid GT per class in {primary}": (min(gt[primary].values()), f">= {t.min_gt_per_class}",
+                                                 min(gt[primary].values()) >= t.min_gt_per_class),
+        f"fp32 {primary} mAP_3d": (scores["fp32"], f">= {t.min_fp32_primary}", scores["fp32"] >= t.min_fp32_primary),
+        f"max |AP diff| {low} vs fp32 (points, {', '.join(out['compared_regions']) or 'no region'})": (
+            out["max_ap_diff"], f"<= {t.max_ap_diff}", bool(diffs) and out["max_ap_diff"] <= t.max_ap_diff),
+        f"fp32 detections matched by {low}": (d["matched_share"], f">= {t.min_matched_share}",
+                                              d["matched_share"] >= t.min_matched_share),
+        "mean |score diff| of matched detections": (d["mean_abs_score_diff"], f"<= {t.max_mean_score_diff}",
+                                                    d["mean_abs_score_diff"] <= t.max_mean_score_diff),
+        "mean centre shift of matched detections (m)": (d["mean_centre_shift_m"], f"<= {t.max_mean_centre_shift_m}",
+                                                        d["mean_centre_shift_m"] <= t.max_mean_centre_shift_m),
+    }
+    out["checks"] = {k: {"value": float(np.float64(v)), "need": need, "met": bool(met)}
+                     for k, (v, need, met) in checks.items()}
+    out["passed"] = all(c["met"] for c in out["checks"].values())
     return out
+
+
+def autocast_ap_check(data_dir: Path, tolerance: PrecisionTolerance, steps: int = 400, preset: str = "small",
+                      dtype: torch.dtype = torch.bfloat16, device: str = "cpu",
+                      perturb_low: Callable[[torch.Tensor], torch.Tensor] | None = None, log=None,
+                      **data) -> dict:
+    """Train ``preset`` for ``steps`` fp32 steps on the precision check's synthetic set (``PRECISION_CHECK_DATA``,
+    or ``data``: frames / seed / image_size), then :func:`compare_precisions` on it.
+
+    The evaluation set is the training split itself (the model is briefly fit to it, so its AP is clearly
+    non-zero) and holds >= ``tolerance.min_gt_per_class`` valid GT objects per class in the primary region, so that
+    the AP resolves small differences. About 8 min on one thread of a shared 2-core VM (data 1 min, training 5.5,
+    the two evaluations 2); with it, bf16 stayed within 0.26 AP points of fp32 and 5% noise on the bf16 path's BEV
+    features moved the AP by 1.4 points.
+    """
+    cfg = precision_check_config(data_dir, preset, **data)
+    model, evalset, train_s = train_for_precision_check(cfg, steps, device, log=log)
+    out = compare_precisions(model, cfg, evalset, tolerance, dtype, device, perturb_low, log)
+    out.update({"preset": preset, "steps": steps, "train_s": round(train_s, 1)})
+    return out
+
+
+def precision_markdown(ap: dict) -> list[str]:
+    """The precision check as markdown: what was compared, the AP table, the detections and each check."""
+    low, gt = ap["compared"], ap["num_valid_gt"]
+    lines = [f"Precision check (`{ap['preset']}` preset trained {ap['steps']} fp32 steps on the {ap['frames']} "
+             f"frames of a synthetic set, evaluated on them with the official "
+             f"{ {'vod': 'View-of-Delft', 'tj4d': 'TJ4DRadSet'}.get(ap['protocol'], ap['protocol'])} AP, same weights, "
+             f"fp32 vs {low} autocast" + (", LOW-PRECISION PATH PERTURBED" if ap.get("perturbed") else "") + "); "
+             "valid GT per class: " + "; ".join(f"{r} " + ", ".join(f"{c} {n}" for c, n in gt[r].items())
+                                                for r in gt) + f". Compared regions (every class >= "
+             f"{ap['tolerance']['min_gt_per_class']} GT): {', '.join(ap['compared_regions']) or 'none'}.", "",
+             f"| region | metric | fp32 | {low} | diff |", "|---|---|---:|---:|---:|"]
+    for r in ap["fp32"]:
+        for k in ap["fp32"][r]:
+            a, b = ap["fp32"][r][k], ap[low][r][k]
+            lines.append(f"| {r} | {k} | {a:.2f} | {b:.2f} | {b - a:+.2f} |")
+    d = ap["detections"]
+    lines += ["", f"Detections with score >= {d['score_min']}: fp32 {d['count_fp32']}, {low} {d['count_low']}; "
+              f"{100 * d['matched_share']:.1f}% of the fp32 ones have a {low} detection within "
+              f"{ap['tolerance']['match_radius_m']} m, mean |score difference| {d['mean_abs_score_diff']:.4f}, "
+              f"mean centre shift {d['mean_centre_shift_m']:.3f} m.", "",
+              "| precision check | measured | need | met |", "|---|---:|---:|:---:|"]
+    for name, c in ap["checks"].items():
+        lines.append(f"| {name} | {c['value']:.4g} | {c['need']} | {'yes' if c['met'] else 'no'} |")
+    lines += ["", f"Precision check: **{'passed' if ap['passed'] else 'FAILED'}**.", ""]
+    return lines
 
 
 def detection_agreement(a: dict, b: dict, score_min: float = 0.3, radius: float = 0.5) -> dict:
@@ -723,19 +880,7 @@ def markdown(res: dict) -> str:
             lines.append("")
     ap = res.get("precision_check")
     if ap:
-        low = ap["compared"]
-        lines += [f"Precision check (`{ap['preset']}` preset trained {ap['steps']} steps on {ap['frames']} synthetic "
-                  f"frames in fp32, evaluated on them with the official VoD AP, same weights):", "",
-                  f"| region | metric | fp32 | {low} | drop |", "|---|---|---:|---:|---:|"]
-        for r in ap["fp32"]:
-            for k in ap["fp32"][r]:
-                a, b = ap["fp32"][r][k], ap[low][r][k]
-                lines.append(f"| {r} | {k} | {a:.2f} | {b:.2f} | {a - b:+.2f} |")
-        d = ap["detections"]
-        lines += ["", f"Detections with score >= {d['score_min']}: fp32 {d['count_fp32']}, {low} {d['count_low']}; "
-                  f"{100 * d['matched_share']:.0f}% of the fp32 ones have a {low} detection within 0.5 m, mean "
-                  f"|score difference| {d['mean_abs_score_diff']:.4f}, mean centre shift "
-                  f"{d['mean_centre_shift_m']:.3f} m.", ""]
+        lines += precision_markdown(ap)
     t = res["targets"]
     lines += ["| target | measured | met |", "|---|---:|:---:|"]
     for name, r in t.items():
@@ -743,21 +888,29 @@ def markdown(res: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def targets(res: dict) -> dict:
+# The benchmark's targets (pass others to targets()).
+BENCH_TARGETS = {"lift_speedup_min": 10.0, "lss_pooling_speedup_min": 20.0, "floor_ratio_max": 1.5}
+
+
+def targets(res: dict, need: dict = BENCH_TARGETS) -> dict:
+    """Each target's measured value, threshold (``need``, e.g. :data:`BENCH_TARGETS`) and whether it is met; the
+    precision check's own thresholds are in its result (``PrecisionTolerance``)."""
     vt, out = res["view_transform"], {}
     if "lxl_occupancy" in vt:
-        out["lxl_occupancy lift speed-up vs literal"] = {"value": vt["lxl_occupancy"]["speedup"], "need": ">= 10",
-                                                          "met": vt["lxl_occupancy"]["speedup"] >= 10}
-    out["lss pooling speed-up vs materialise-then-scatter"] = {"value": res["lss_pooling"]["speedup"],
-                                                                "need": ">= 20",
-                                                                "met": res["lss_pooling"]["speedup"] >= 20}
+        v = vt["lxl_occupancy"]["speedup"]
+        out["lxl_occupancy lift speed-up vs literal"] = {"value": v, "need": f">= {need['lift_speedup_min']}",
+                                                          "met": v >= need["lift_speedup_min"]}
+    v = res["lss_pooling"]["speedup"]
+    out["lss pooling speed-up vs materialise-then-scatter"] = {
+        "value": v, "need": f">= {need['lss_pooling_speedup_min']}", "met": v >= need["lss_pooling_speedup_min"]}
     if "lxl" in res["model"] and "fp32" in res["model"]["lxl"]:
         r = res["model"]["lxl"]["fp32"]["floor_ratio"]
-        out["LXL fp32 latency / floor"] = {"value": r, "need": "<= 1.5", "met": r <= 1.5}
+        out["LXL fp32 latency / floor"] = {"value": r, "need": f"<= {need['floor_ratio_max']}",
+                                           "met": r <= need["floor_ratio_max"]}
     ap = res.get("precision_check")
     if ap:
-        out[f"AP drop {ap['compared']} vs fp32 (points)"] = {"value": ap["max_drop"], "need": "<= 0.5",
-                                                            "met": ap["max_drop"] <= 0.5}
+        out[f"max |AP diff| {ap['compared']} vs fp32 (points), all precision checks met"] = {
+            "value": ap["max_ap_diff"], "need": f"<= {ap['tolerance']['max_ap_diff']}", "met": ap["passed"]}
     if "crn_occupancy" in vt and "lxl_occupancy" in vt:
         r = vt["crn_occupancy"]["fast_ms"] / vt["lxl_occupancy"]["fast_ms"]
         out["crn_occupancy / lxl_occupancy lift time (report)"] = {"value": r, "need": "report", "met": True}
@@ -777,7 +930,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=True,
                     help="run the whole model in channels_last memory format")
     ap.add_argument("--skip", default="", help="comma list of sections to skip: vt,lss,model,ap")
-    ap.add_argument("--ap-steps", type=int, default=150, help="training steps of the bf16-vs-fp32 AP check")
+    ap.add_argument("--ap-steps", type=int, default=400, help="training steps of the bf16-vs-fp32 AP check")
     ap.add_argument("--allocator", choices=("system", "caching"), default="caching",
                     help="caching (default): the measuring subprocesses run with glibc settings that keep freed "
                          "memory (no page faults on every large tensor, as jemalloc / tcmalloc would do); "
@@ -833,13 +986,14 @@ def main(argv: list[str] | None = None) -> int:
         import tempfile
 
         with tempfile.TemporaryDirectory() as tmp:
-            res["precision_check"] = autocast_ap_check(Path(tmp), steps=args.ap_steps, device=args.device, log=log)
+            res["precision_check"] = autocast_ap_check(Path(tmp), DEFAULT_PRECISION_TOLERANCE, steps=args.ap_steps,
+                                                       device=args.device, log=log)
     vt = res["view_transform"]
     if "crn_occupancy" in vt and "lxl_occupancy" in vt:
         res["ratios"] = {f"crn_occupancy_over_lxl_occupancy_{k}": vt["crn_occupancy"][k] / vt["lxl_occupancy"][k]
                          for k in ("fast_ms", "literal_ms", "fast_fwd_bwd_ms")}
     res["machine"]["load_avg_end"] = [round(v, 2) for v in os.getloadavg()]
-    res["targets"] = targets(res)
+    res["targets"] = targets(res, BENCH_TARGETS)
     text = markdown(res)
     print(text)
     if args.json is not None:

@@ -1,5 +1,5 @@
 """``lxl-bench``: the JSON schema and sane values of a quick smoke run, the hook-based module breakdown, and (slow)
-the bf16-vs-fp32 AP check of a briefly trained model."""
+the bf16-vs-fp32 AP check of a briefly trained model: it passes as it is, fails when the bf16 path is perturbed."""
 
 import json
 import math
@@ -9,7 +9,15 @@ import sys
 import pytest
 import torch
 
-from lxl.bench import BUILT_IN, MODULE_ROWS, StageRecorder, module_rows
+from lxl.bench import (
+    BENCH_TARGETS,
+    BUILT_IN,
+    DEFAULT_PRECISION_TOLERANCE,
+    MODULE_ROWS,
+    StageRecorder,
+    module_rows,
+    targets,
+)
 
 MODEL_KEYS = {"latency_ms", "fps", "gflops", "floor_ms", "floor_ratio", "modules"}
 
@@ -107,13 +115,70 @@ def test_stage_recorder_uses_hooks_only():
     assert rec.times == {}
 
 
-@pytest.mark.slow
-def test_bf16_autocast_keeps_the_ap_of_a_trained_model(tmp_path):
-    """The ``small`` preset trained 150 steps on 8 synthetic frames (fp32), evaluated on them in fp32 and under bf16
-    autocast (``engine.predict_split(autocast_dtype=torch.bfloat16)``): the AP may not drop by more than 0.5."""
-    from lxl.bench import autocast_ap_check
+def test_targets_take_their_thresholds_as_parameters():
+    res = {"view_transform": {"lxl_occupancy": {"speedup": 12.0}}, "lss_pooling": {"speedup": 25.0},
+           "model": {"lxl": {"fp32": {"floor_ratio": 1.4}}}}
+    met = {k: v["met"] for k, v in targets(res, BENCH_TARGETS).items()}
+    assert all(met.values()) and len(met) == 3
+    strict = {"lift_speedup_min": 15.0, "lss_pooling_speedup_min": 30.0, "floor_ratio_max": 1.2}
+    out = targets(res, strict)
+    assert [v["met"] for v in out.values()] == [False, False, False]
+    assert out["LXL fp32 latency / floor"]["need"] == "<= 1.2"
 
-    res = autocast_ap_check(tmp_path, steps=150)
-    assert res["fp32"]["entire_area"]["mAP_3d"] > 10, res  # a trained model, so the comparison is not vacuous
-    assert res["max_drop"] <= 0.5, res
-    assert res["detections"]["matched_share"] >= 0.9, res
+
+def _bev_noise(scale: float, seed: int = 0):
+    """Gaussian noise of ``scale`` x the features' std on the BEV map entering the head (the perturbed path)."""
+    g = torch.Generator().manual_seed(seed)
+
+    def perturb(x):
+        return x + scale * x.detach().float().std() * torch.randn(x.shape, generator=g).to(x.dtype)
+
+    return perturb
+
+
+def test_precision_check_refuses_a_set_with_too_few_objects(tmp_path):
+    """What the check used to evaluate (a few frames: < 40 valid GT per class, the official R11 AP capped to a few
+    quantised values) cannot pass, whatever the two precisions detect; nor can an untrained model."""
+    from lxl.bench import compare_precisions, precision_check_config, train_for_precision_check
+
+    cfg = precision_check_config(tmp_path, "smoke", frames=8, image_size=None)
+    model, evalset, _ = train_for_precision_check(cfg, steps=0)
+    res = compare_precisions(model, cfg, evalset, DEFAULT_PRECISION_TOLERANCE)
+    gt = res["num_valid_gt"]["entire_area"]
+    assert max(gt.values()) < 40 and res["compared_regions"] == [] and math.isnan(res["max_ap_diff"])
+    checks = {k: c["met"] for k, c in res["checks"].items()}
+    assert not checks["min valid GT per class in entire_area"]
+    assert not checks["max |AP diff| bf16 vs fp32 (points, no region)"]
+    assert res["passed"] is False and res["tolerance"]["min_gt_per_class"] == 200
+
+
+@pytest.fixture(scope="module")
+def trained_for_precision(tmp_path_factory):
+    """The ``small`` preset trained 400 fp32 steps on the precision check's synthetic set (450 train frames)."""
+    from lxl.bench import precision_check_config, train_for_precision_check
+
+    cfg = precision_check_config(tmp_path_factory.mktemp("precision"))
+    model, evalset, _ = train_for_precision_check(cfg, steps=400)
+    return model, cfg, evalset
+
+
+@pytest.mark.slow
+def test_bf16_check_passes_unperturbed_and_fails_perturbed(trained_for_precision):
+    """fp32 vs bf16 autocast (``engine.predict_split(autocast_dtype=torch.bfloat16)``) of the same weights on >= 200
+    valid GT objects per class: within tolerance as it is; noise injected into the bf16 path fails the check."""
+    from lxl.bench import compare_precisions
+
+    model, cfg, evalset = trained_for_precision
+    tol = DEFAULT_PRECISION_TOLERANCE
+    res = compare_precisions(model, cfg, evalset, tol)
+    gt = res["num_valid_gt"]["entire_area"]
+    assert min(gt.values()) >= 200 and "entire_area" in res["compared_regions"], res
+    fp32 = res["fp32"]["entire_area"]
+    assert fp32["mAP_3d"] > 10, res  # a model that detects, so the comparison is not vacuous
+    assert len({round(v, 2) for v in fp32.values()}) >= 5, fp32  # APs resolve: not a few quantised values
+    assert res["max_ap_diff"] <= tol.max_ap_diff, res
+    assert res["passed"], res["checks"]
+    bad = compare_precisions(model, cfg, evalset, tol, perturb_low=_bev_noise(0.05))  # 5% of the features' std
+    assert bad["perturbed"] and not bad["passed"], bad["checks"]
+    assert bad["max_ap_diff"] > tol.max_ap_diff, bad
+    assert bad["fp32"] == res["fp32"]  # only the low-precision pass is perturbed
