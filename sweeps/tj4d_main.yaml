@@ -37,7 +37,7 @@ presets:
     overrides:
       - dataset.synth.frames=12
       - dataset.image_scale=0.1875
-      - grid.pillar_size=[0.96,0.96]
+      - grid.pillar_size=[0.32,0.32]   # 216 x 248 pillars: a multiple of the backbone's stride 8
       - radar.max_pillars=[1500,3000]
       - radar.pfn_channels=[16]
       - radar.second_channels=[16,32,32]

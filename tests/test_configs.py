@@ -2,10 +2,11 @@
 
 import pytest
 
-from lxl.api import build_model, compose
+from lxl.api import build_model, compose, config_dir
+from lxl.config import check_run_config
 from lxl.view_transform import VIEW_TRANSFORMS
 
-EXPERIMENTS = ["lxl_vod", "lxl_r_vod", "lxl_tj4d", "lxl_r_tj4d", "small", "smoke"]
+EXPERIMENTS = sorted(p.stem for p in (config_dir() / "experiment").glob("*.yaml"))
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
@@ -56,3 +57,22 @@ def test_the_smoke_preset_shrinks_the_synthetic_datasets():
     assert compose(["experiment=smoke"]).dataset.synth.frames == 12
     assert compose(["experiment=smoke", "dataset=tj4d_synth"]).dataset.synth.frames == 12
     assert compose(["experiment=small"]).dataset.synth.frames == 300
+
+
+def _sweep_jobs():
+    from omegaconf import OmegaConf
+
+    for f in sorted((config_dir().parent / "sweeps").glob("*.yaml")):
+        spec = OmegaConf.load(f)
+        for name, p in spec.presets.items():
+            for axis, values in spec.axes.items():
+                for v in values:
+                    yield f.stem, name, [f"experiment={p.experiment}", *map(str, p.get("overrides", [])),
+                                         f"{axis}={v}"]
+
+
+@pytest.mark.parametrize("sweep,preset,overrides", list(_sweep_jobs()), ids=lambda x: x if isinstance(x, str) else "")
+def test_every_job_of_every_sweep_passes_the_run_check(sweep, preset, overrides):
+    """Each job a sweep file describes is a valid run (e.g. its pillar grid fits the radar backbone's strides),
+    so no sweep fails at its first training step."""
+    check_run_config(compose(overrides))
