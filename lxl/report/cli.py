@@ -105,9 +105,10 @@ def _missing_store(sweep: Path, spec, db: Path, preset_given: bool, output_given
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="lxl-report", description=__doc__.split("\n")[0])
-    ap.add_argument("sweep", type=Path)
+    ap.add_argument("sweep", type=Path, help="the sweep file, e.g. sweeps/ablation.yaml")
     ap.add_argument("--output", type=Path, default=None,
-                    help="the sweep's output folder (default outputs/<sweep>_<preset>, as lxl-sweep)")
+                    help="the sweep's output folder (default outputs/<sweep>_<preset>, where lxl-sweep writes; "
+                         "<preset> = --preset, else the file's default_preset)")
     ap.add_argument("--preset", default=None,
                     help="report the runs of this preset of the sweep file (required when the store holds runs of "
                          "several presets; default: the only preset the runs have)")

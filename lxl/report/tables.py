@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 from omegaconf import DictConfig, OmegaConf
 
+from lxl.eval.metric_names import BOX_METRICS, map_key
+
 FINAL = "final"  # metric prefix of the final evaluation (lxl.train)
 
 
@@ -121,7 +123,7 @@ def render_breakdowns(spec: DictConfig, records: list[RunRecord]) -> list[str]:
             configured.append(OmegaConf.create({"title": f"{title} (this run's dataset)",
                                                 "regions": {r: r.split("_", 1)[1].replace("_", "-") + (
                                                     "m" if prefix == "dist_" else "") for r in regions},
-                                                "metrics": ["mAP_3d", "mAP_bev"], "paper": None}))
+                                                "metrics": [map_key(m) for m in BOX_METRICS], "paper": None}))
     for b in configured:
         regions = [r for r in b.regions if any(k.startswith(f"{r}/") for rec in records for k in rec.metrics)]
         if not regions:
