@@ -8,6 +8,10 @@ experiment and one parent run *before* any job starts (parallel jobs never race 
 run, skips itself when a FINISHED run with an identical configuration exists, and otherwise resumes from its own
 last checkpoint — so re-running an interrupted sweep finishes only what is missing. A failed job is recorded as
 FAILED and the others go on.
+
+Under ``--output``: ``mlflow.db`` and ``mlartifacts/`` (the store), ``runs/<job>/`` (the jobs' run folders) and,
+from ``lxl-report``, ``<sweep>.md`` + ``.png``. At the end it prints the protocol's headline number of each run
+and the ``lxl-report`` command that reports the sweep, ready to copy.
 """
 
 from __future__ import annotations
@@ -28,6 +32,9 @@ LAUNCHERS = {
     "submitit_local": ["hydra/launcher=submitit_local"],
     "submitit_slurm": ["hydra/launcher=submitit_slurm"],
 }
+
+
+RUNS = "runs"  # the jobs' folder under the sweep's output
 
 
 class SweepFileError(ValueError):
@@ -110,7 +117,11 @@ def sweep_overrides(spec: DictConfig, preset: DictConfig, seeds: list[int], outp
     for axis, values in spec.axes.items():
         ov.append(f"{axis}={','.join(str(v) for v in values)}")
     ov.append(f"seed={','.join(str(s) for s in seeds)}")
-    ov += [f"paths.output_dir={output}", f"tracking.experiment={spec.mlflow_experiment}", f"tracking.sweep={stem}",
+    # <output>/mlflow.db (+ mlartifacts/): the store, made here before the jobs start and read by lxl-report;
+    # <output>/runs/<job>: the jobs' run folders (a folder of their own: lxl.train refuses a multirun folder that
+    # holds files it did not write, such as the store)
+    ov += [f"paths.root={output}", f"paths.output_dir={Path(output) / RUNS}",
+           f"tracking.experiment={spec.mlflow_experiment}", f"tracking.sweep={stem}",
            "resume=true"]
     if parent_run_id:
         ov.append(f"tracking.parent_run_id={parent_run_id}")

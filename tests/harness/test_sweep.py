@@ -1,6 +1,7 @@
 """The main pipeline at the smoke preset: sweep file -> Hydra multirun (joblib) -> MLflow -> report; re-running
 skips what finished."""
 
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -35,6 +36,7 @@ def test_dry_run_prints_the_multirun(capsys):
     assert "-m lxl.train -m experiment=small" in cmd
     assert "view_transform=lss_splat,sampling,depth_supervised,crn_occupancy,lxl_occupancy,depth_sampling" in cmd
     assert "seed=0,1 " in cmd and "hydra/launcher=joblib" in cmd and "tracking.sweep=ablation" in cmd
+    assert "paths.root=/tmp/x paths.output_dir=/tmp/x/runs " in cmd  # the store <output>/mlflow.db, jobs in runs/
 
 
 def test_bad_sweep_file(tmp_path, capsys):
@@ -52,6 +54,7 @@ def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
     p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "runs by status: {'FINISHED': 6};" in p.stdout  # the six children, not the parent
+    assert (out / "mlflow.db").is_file() and (out / "runs").is_dir()  # the store and the jobs under --output
     uri = f"sqlite:///{out}/mlflow.db"
     runs = runs_of_experiment(uri, "ablation")
     children = [r for r in runs if "sweep_parent" not in r.data.tags]
@@ -61,13 +64,19 @@ def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
         ["lss_splat", "sampling", "depth_supervised", "crn_occupancy", "lxl_occupancy", "depth_sampling"])
     assert all(r.info.status == "FINISHED" for r in children)
     assert all(r.data.tags["mlflow.parentRunId"] == parents[0].info.run_id for r in children)
-    report = tmp_path / "report.md"
-    p = subprocess.run([PY, "-m", "lxl.report.cli", str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "smoke",
-                        "--output", str(out), "--report", str(report)], env=lxl_env, capture_output=True, text=True)
+    assert "entire_area mAP_3d: " in p.stdout  # the VoD headline number of each run
+    # the report command it prints works as printed: the runs' preset, the report in the sweep's output folder
+    hint = next(line for line in p.stdout.splitlines() if line.startswith("lxl-sweep: report: lxl-report "))
+    args = shlex.split(hint.removeprefix("lxl-sweep: report: "))
+    assert args[1:4] == [str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "smoke"]
+    assert "--output" in args and args[-2] == "--report"
+    p = subprocess.run([PY, "-m", "lxl.report.cli", *args[1:]], env=lxl_env, capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
+    report = out / "ablation.md"
     text = report.read_text()
     assert "Rows without a finished run" not in text and "runs per row: `lss_splat` 1" in text
-    assert (tmp_path / "report.png").exists()
+    assert "- **Preset**: `smoke` (experiment `smoke`" in text and str(tmp_path) not in text
+    assert (out / "ablation.png").exists()
     # re-running the sweep skips every finished run
     p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)
     assert p.returncode == 0
