@@ -25,7 +25,7 @@ demo: $(STAMP)
 	$(BIN)/lxl-data synth --out $(DATA) --frames 300 --seed 0 --image-size 1936x1216
 	$(BIN)/lxl-data check --root $(DATA) --dataset vod --split val --quiet
 	$(BIN)/lxl-sweep sweeps/ablation.yaml --preset small --seeds $(SEEDS) --launcher joblib --jobs $(JOBS) --output $(OUT)
-	$(BIN)/lxl-report sweeps/ablation.yaml --preset small --output $(OUT) --report reports/ablation.md
+	$(BIN)/lxl-report sweeps/ablation.yaml --preset small --output $(OUT) --report reports/ablation.md --overwrite
 
 test: $(STAMP)
 	$(BIN)/ruff check lxl tests

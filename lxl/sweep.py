@@ -86,11 +86,23 @@ def shown_path(path: Path) -> str:
         return str(path)
 
 
-def report_command(sweep: Path, preset_name: str, output: Path, output_given: bool) -> str:
-    """The ``lxl-report`` command line that reports this sweep (printed by ``lxl-sweep`` to be copied)."""
+def run_in(run, output: Path) -> bool:
+    """Whether an MLflow run belongs to the sweep written under ``output``: its ``run_dir`` tag lies there (the
+    store is shared by every command, and may hold the same sweep written to other folders)."""
+    d = run.data.tags.get("run_dir")
+    return d is None or Path(d).resolve().is_relative_to(Path(output).resolve())
+
+
+def report_command(sweep: Path, preset_name: str, output: Path, output_given: bool, uri: str | None = None) -> str:
+    """The ``lxl-report`` command line that reports this sweep (printed by ``lxl-sweep`` to be copied);
+    ``--tracking-uri`` appears when the store is not the default one."""
+    from lxl.config import default_tracking_uri
+
     cmd = ["lxl-report", str(sweep), "--preset", preset_name]
     if output_given:
         cmd += ["--output", shown_path(output)]
+    if uri and uri != default_tracking_uri():
+        cmd += ["--tracking-uri", uri]
     cmd += ["--report", shown_path(default_report(output, Path(sweep).stem))]
     return shlex.join(cmd)
 
@@ -117,10 +129,11 @@ def sweep_overrides(spec: DictConfig, preset: DictConfig, seeds: list[int], outp
     for axis, values in spec.axes.items():
         ov.append(f"{axis}={','.join(str(v) for v in values)}")
     ov.append(f"seed={','.join(str(s) for s in seeds)}")
-    # <output>/mlflow.db (+ mlartifacts/): the store, made here before the jobs start and read by lxl-report;
     # <output>/runs/<job>: the jobs' run folders (a folder of their own: lxl.train refuses a multirun folder that
-    # holds files it did not write, such as the store)
-    ov += [f"paths.root={output}", f"paths.output_dir={Path(output) / RUNS}",
+    # holds files it did not write). The MLflow store is the one every lxl command uses by default
+    # (<paths.root>/mlflow.db, or $LXL_TRACKING_URI), so that sweeps and single runs compare in one UI; it is made
+    # here before the jobs start, and lxl-report reads the runs of this output folder back from it.
+    ov += [f"paths.output_dir={Path(output) / RUNS}",
            f"tracking.experiment={spec.mlflow_experiment}", f"tracking.sweep={stem}",
            "resume=true"]
     if parent_run_id:
@@ -190,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
     ensure_store(uri, spec.mlflow_experiment, art)
     parent = create_parent_run(uri, spec.mlflow_experiment, art, f"{stem}:{preset_name}",
                                {"sweep": stem, "preset": preset_name, "seeds": ",".join(map(str, seeds)),
-                                "axes": OmegaConf.to_yaml(spec.axes).strip()})
+                                "axes": OmegaConf.to_yaml(spec.axes).strip(), "output": str(output)},
+                               key=f"{stem}:{preset_name}:{output}")
     overrides = sweep_overrides(spec, preset, seeds, output, parent, stem, args.launcher, args.jobs, args.overrides)
     n_jobs = len(seeds)
     for values in spec.axes.values():
@@ -198,7 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"lxl-sweep: {stem} preset {preset_name}: {n_jobs} runs ({len(seeds)} seeds) -> {output}", flush=True)
     t0 = time.time()
     proc = subprocess.run([sys.executable, "-m", "lxl.train", "-m", *overrides])
-    runs = runs_of_experiment(uri, spec.mlflow_experiment, f"tags.sweep = '{stem}'")
+    runs = [r for r in runs_of_experiment(uri, spec.mlflow_experiment, f"tags.sweep = '{stem}'")
+            if run_in(r, output)]
     status: dict[str, int] = {}
     for r in runs:
         if r.info.run_id != parent:  # the child runs only; the parent is still RUNNING until finish_run
@@ -206,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     finish_run(uri, parent, "FINISHED" if proc.returncode == 0 else "FAILED")
     print(f"lxl-sweep: done in {time.time() - t0:.0f} s; runs by status: {status}; "
           f"{primary_summary(runs, str(cfg.dataset.kind), str(spec.table.row_key))}", flush=True)
-    print(f"lxl-sweep: report: {report_command(args.sweep, preset_name, output, args.output is not None)}",
+    print(f"lxl-sweep: report: {report_command(args.sweep, preset_name, output, args.output is not None, uri)}",
           flush=True)
     return proc.returncode
 

@@ -20,11 +20,12 @@ import sys
 import time
 from pathlib import Path
 
+from lxl.config import default_tracking_uri
 from lxl.eval.metric_names import AP_FORMULAS, R11, R40, TJ4D_AP, primary_region
 from lxl.io import write_text_atomic
 from lxl.report.runs import ReportError, RunIdentity, select_runs
 from lxl.report.tables import plot, records_from_runs, render_report
-from lxl.sweep import SweepFileError, default_output, default_report, load_sweep, preset_of
+from lxl.sweep import SweepFileError, default_output, default_report, load_sweep, preset_of, run_in
 
 PROTOCOL_NAMES = {"vod": "View-of-Delft", "tj4d": "TJ4DRadSet"}
 FORMULA_NAMES = {R11: "R11", R40: "R40", TJ4D_AP: "TJ4D released formula"}
@@ -94,15 +95,6 @@ def check_writable(paths: list[Path], output: Path, overwrite: bool) -> None:
             raise ReportError(f"--report {p}: {where}; pass --overwrite to replace it (or choose another --report)")
 
 
-def _missing_store(sweep: Path, spec, db: Path, preset_given: bool, output_given: bool) -> str:
-    msg = f"{display_path(db)}: no MLflow store (run lxl-sweep {sweep} first)"
-    if not preset_given and not output_given:
-        found = [name for name in spec.presets if (default_output(sweep, str(name)) / "mlflow.db").exists()]
-        if found:
-            msg += f"; stores of this sweep exist for preset(s) {', '.join(found)}: pass --preset"
-    return msg
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="lxl-report", description=__doc__.split("\n")[0])
     ap.add_argument("sweep", type=Path, help="the sweep file, e.g. sweeps/ablation.yaml")
@@ -114,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
                          "several presets; default: the only preset the runs have)")
     ap.add_argument("--report", type=Path, default=None,
                     help="markdown path (default <output>/<sweep>.md); the PNG plot goes next to it")
+    ap.add_argument("--tracking-uri", default=None,
+                    help="the MLflow store the sweep wrote to (default: the one every lxl command uses, "
+                         "$LXL_TRACKING_URI or sqlite:///<cwd>/outputs/mlflow.db)")
     ap.add_argument("--overwrite", action="store_true",
                     help="replace an existing report / plot outside the output folder or tracked by git (e.g. the "
                          "committed reports/<sweep>.md); without it such a file is left untouched")
@@ -128,15 +123,17 @@ def main(argv: list[str] | None = None) -> int:
         report = args.report or default_report(output, stem)
         plot_path = report.with_suffix(".png")
         check_writable([report, plot_path], output, args.overwrite)
-        db = output / "mlflow.db"
-        if not db.exists():
-            raise ReportError(_missing_store(args.sweep, spec, db, args.preset is not None, args.output is not None))
+        uri = args.tracking_uri or default_tracking_uri()
+        db = Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
+        if db is not None and not db.exists():
+            raise ReportError(f"{display_path(db)}: no MLflow store (run lxl-sweep {args.sweep} first, or pass "
+                              f"--tracking-uri)")
         from lxl.track.mlflow import runs_of_experiment
 
-        runs = runs_of_experiment(f"sqlite:///{db}", spec.mlflow_experiment,
+        runs = runs_of_experiment(uri, spec.mlflow_experiment,
                                   f"tags.sweep = '{stem}' and attributes.status = 'FINISHED'")
-        runs = [r for r in runs if "sweep_parent" not in r.data.tags]
-        store = display_path(db)
+        runs = [r for r in runs if "sweep_parent" not in r.data.tags and run_in(r, output)]
+        store = display_path(db) if db is not None else uri
         if not runs:
             raise ReportError(f"{store}: no FINISHED runs of sweep {stem!r} in experiment {spec.mlflow_experiment!r}")
         runs, ident, notes = select_runs(runs, spec, args.preset, store, display_path(args.sweep))

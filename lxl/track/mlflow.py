@@ -201,15 +201,18 @@ def runs_of_experiment(uri: str, experiment: str, filter_string: str = "") -> li
             return out
 
 
-def create_parent_run(uri: str, experiment: str, artifact_location: str, name: str, tags: Mapping[str, str]) -> str:
-    """A parent run for a sweep (reused if an unfinished one with the same sweep tag exists)."""
+def create_parent_run(uri: str, experiment: str, artifact_location: str, name: str, tags: Mapping[str, str],
+                      key: str | None = None) -> str:
+    """A parent run for a sweep, named ``name`` and identified by the ``sweep_parent`` tag ``key`` (default: the
+    name); an existing one with that key is reused."""
+    key = key or name
     t = Tracker(uri, experiment, artifact_location)
-    runs = t.client.search_runs([t.experiment_id], filter_string=f"tags.sweep_parent = '{name}'",
+    runs = t.client.search_runs([t.experiment_id], filter_string=f"tags.sweep_parent = '{key}'",
                                 order_by=["attributes.start_time DESC"], max_results=1)
     if runs:
         t.attach(runs[0].info.run_id)
         return runs[0].info.run_id
-    return t.start(name, tags={"sweep_parent": name, **tags})
+    return t.start(name, tags={"sweep_parent": key, **tags})
 
 
 def finish_run(uri: str, run_id: str, status: str = "FINISHED") -> None:

@@ -9,10 +9,19 @@ from pathlib import Path
 
 import pytest
 
-from lxl.report.cli import main as report_main
+from lxl.report.cli import main as _report_main
 from lxl.report.runs import preset_signatures
 from lxl.sweep import load_sweep, primary_summary, report_command
 from lxl.track.mlflow import Tracker
+
+
+def report_main(argv):
+    """lxl-report on the fake stores of these tests, which live at ``<--output>/mlflow.db`` (real sweeps write to
+    the store every command shares; ``--tracking-uri`` names another one)."""
+    argv = list(argv)
+    if "--output" in argv and "--tracking-uri" not in argv:
+        argv += ["--tracking-uri", f"sqlite:///{argv[argv.index('--output') + 1]}/mlflow.db"]
+    return _report_main(argv)
 
 ROOT = Path(__file__).resolve().parents[2]
 SWEEP = ROOT / "sweeps" / "ablation.yaml"

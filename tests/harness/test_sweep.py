@@ -36,7 +36,7 @@ def test_dry_run_prints_the_multirun(capsys):
     assert "-m lxl.train -m experiment=small" in cmd
     assert "view_transform=lss_splat,sampling,depth_supervised,crn_occupancy,lxl_occupancy,depth_sampling" in cmd
     assert "seed=0,1 " in cmd and "hydra/launcher=joblib" in cmd and "tracking.sweep=ablation" in cmd
-    assert "paths.root=/tmp/x paths.output_dir=/tmp/x/runs " in cmd  # the store <output>/mlflow.db, jobs in runs/
+    assert "paths.output_dir=/tmp/x/runs " in cmd and "paths.root" not in cmd  # jobs in runs/, the shared store
 
 
 def test_bad_sweep_file(tmp_path, capsys):
@@ -49,13 +49,16 @@ def test_bad_sweep_file(tmp_path, capsys):
 @pytest.mark.slow
 def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
     out = tmp_path / "ablation"
+    root = tmp_path / "outputs"  # paths.root: the store every command shares (default ./outputs/mlflow.db)
     cmd = [PY, "-m", "lxl.sweep", str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "smoke", "--seeds", "1",
-           "--launcher", "joblib", "--jobs", "2", "--output", str(out), f"paths.data_dir={smoke_data}"]
+           "--launcher", "joblib", "--jobs", "2", "--output", str(out), f"paths.data_dir={smoke_data}",
+           f"paths.root={root}"]
     p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "runs by status: {'FINISHED': 6};" in p.stdout  # the six children, not the parent
-    assert (out / "mlflow.db").is_file() and (out / "runs").is_dir()  # the store and the jobs under --output
-    uri = f"sqlite:///{out}/mlflow.db"
+    assert (root / "mlflow.db").is_file() and (out / "runs").is_dir()  # the shared store; the jobs under --output
+    assert not (out / "mlflow.db").exists()
+    uri = f"sqlite:///{root}/mlflow.db"
     runs = runs_of_experiment(uri, "ablation")
     children = [r for r in runs if "sweep_parent" not in r.data.tags]
     parents = [r for r in runs if "sweep_parent" in r.data.tags]
@@ -69,7 +72,7 @@ def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
     hint = next(line for line in p.stdout.splitlines() if line.startswith("lxl-sweep: report: lxl-report "))
     args = shlex.split(hint.removeprefix("lxl-sweep: report: "))
     assert args[1:4] == [str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "smoke"]
-    assert "--output" in args and args[-2] == "--report"
+    assert "--output" in args and args[-2] == "--report" and args[args.index("--tracking-uri") + 1] == uri
     p = subprocess.run([PY, "-m", "lxl.report.cli", *args[1:]], env=lxl_env, capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     report = out / "ablation.md"
@@ -93,3 +96,28 @@ def test_launchers_compose(launcher, tmp_path, lxl_env):
     target = {"joblib": "hydra_plugins.hydra_joblib_launcher",
               "submitit_slurm": "hydra_plugins.hydra_submitit_launcher"}
     assert target[launcher] in p.stdout and f"hydra/launcher: {launcher}" in p.stdout
+
+
+@pytest.mark.slow
+def test_tj4d_main_end_to_end_at_the_smoke_preset(tmp_path, lxl_env):
+    """The TJ4DRadSet table (LXL-R vs LXL) from the sweep file to the report: every job trains, validates with the
+    TJ4D protocol (no entire_area region) and the report shows the within-70 m numbers."""
+    out, root = tmp_path / "tj4d_main", tmp_path / "outputs"
+    cmd = [PY, "-m", "lxl.sweep", str(ROOT / "sweeps" / "tj4d_main.yaml"), "--preset", "smoke", "--seeds", "1",
+           "--launcher", "joblib", "--jobs", "2", "--output", str(out), f"paths.data_dir={tmp_path}/data",
+           f"paths.root={root}", "dataset.synth.image_size=[320,240]"]
+    p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "runs by status: {'FINISHED': 2};" in p.stdout and "within_70m mAP_3d: " in p.stdout
+    runs = [r for r in runs_of_experiment(f"sqlite:///{root}/mlflow.db", "tj4d_main")
+            if "sweep_parent" not in r.data.tags]
+    assert sorted(r.data.params["model.name"] for r in runs) == ["lxl", "lxl_r"]
+    assert all("final/within_70m/Truck_3d" in r.data.metrics and "final/entire_area/mAP_3d" not in r.data.metrics
+               for r in runs)
+    hint = next(line for line in p.stdout.splitlines() if line.startswith("lxl-sweep: report: lxl-report "))
+    args = shlex.split(hint.removeprefix("lxl-sweep: report: "))
+    p = subprocess.run([PY, "-m", "lxl.report.cli", *args[1:]], env=lxl_env, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    text = (out / "tj4d_main.md").read_text()
+    assert "within 70 m" in text and "LXL-R" in text and "preset `smoke`" in text.replace("**Preset**: ", "preset ")
+    assert str(tmp_path) not in text
