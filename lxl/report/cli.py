@@ -68,7 +68,19 @@ def _provenance(command: str, store: str, runs, ident: RunIdentity, preset) -> d
                                                                              if overrides else "")
                   + "; read from the runs' tags and params)",
         "git_commit": tags.get("git_commit", "unknown"),
+        "prediction_filter": _prediction_filter(runs),
     }
+
+
+def _prediction_filter(runs) -> str:
+    """Whether the runs' predictions went through LXL's valid-box filter before evaluation (their tag)."""
+    seen = {r.data.tags.get("valid_box_filter", "unknown") for r in runs}
+    if seen == {"True"}:
+        return ("LXL's valid-box filter (`convert_valid_bboxes`: centre inside the point-cloud range, projected "
+                "box overlapping the image), as the authors' evaluation")
+    if seen == {"False"}:
+        return "none (every prediction evaluated)"
+    return "mixed or unknown across runs (" + ", ".join(sorted(seen)) + ")"
 
 
 def tracked_by_git(path: Path) -> bool:

@@ -166,6 +166,7 @@ def render_report(spec: DictConfig, records: list[RunRecord], provenance: dict, 
         f"- **Metric**: official {provenance['protocol']} AP ({provenance['ap_formula']}), in percent; the headline "
         f"number is `mAP_3d` in `{provenance['primary_region']}`; `paper` is the LXL paper's number for its real "
         "dataset and full schedule, `Δ` = ours − paper.",
+        f"- **Predictions filtered before evaluation**: {provenance.get('prediction_filter', 'unknown')}.",
         f"- **Code**: git `{provenance['git_commit']}`.",
         "",
     ]

@@ -33,7 +33,7 @@ VOD_DATA = {"dataset.kind": "vod", "dataset.synth.frames": 300, "dataset.synth.s
 def _tags(preset, dataset="vod", synthetic=True, sweep="ablation"):
     """The tags lxl.train sets (``preset`` is the Hydra experiment choice)."""
     return {"sweep": sweep, "git_commit": "abc123", "preset": preset, "dataset": dataset, "synthetic": synthetic,
-            "config_hash": "0" * 16, "kind": "train"}
+            "config_hash": "0" * 16, "kind": "train", "valid_box_filter": True}
 
 
 def _fake_run(tracker, vt, seed, eaa_car, roi_map, status="FINISHED", extra=None, preset="small", params=None):
@@ -114,6 +114,7 @@ def test_the_preset_comes_from_the_runs_not_the_default(tmp_path):
     text = report.read_text()
     assert "- **Preset**: `smoke` (experiment `smoke`, overrides `trainer.epochs=1" in text
     assert "**Preset**: `paper`" not in text and "lxl_vod" not in text
+    assert "- **Predictions filtered before evaluation**: LXL's valid-box filter" in text
 
 
 def test_mixed_presets_need_a_choice(store, tmp_path, capsys):
