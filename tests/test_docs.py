@@ -52,7 +52,7 @@ def test_docs_references_resolve():
                 if not doc.is_file():
                     missing.append(f"{where}: docs/{m['name']} does not exist")
                     continue
-                # sections cited right after the reference, up to the end of the clause (a reference, then "§2 and §10)")
+                # sections cited right after the reference, up to the end of the clause (e.g. "§2 and §10)")
                 clause = re.split(r"[):;]", m["rest"], maxsplit=1)[0]
                 missing += [f"{where}: docs/{m['name']} has no section {s}"
                             for s in SECTION.findall(clause) if s not in doc_sections(doc)]
