@@ -74,7 +74,6 @@ def load(path: str | Path, map_location="cpu") -> dict:
         raise ValueError(f"{path}: not a loadable lxl checkpoint ({type(e).__name__}: {e})") from None
 
 
-def latest_checkpoint(root: str | Path) -> Path | None:
-    """The most recently written ``checkpoints/last.pt`` under ``root`` (recursively), if any."""
-    cands = sorted(Path(root).rglob(f"{CHECKPOINT_DIR}/{LAST}"), key=lambda p: p.stat().st_mtime)
-    return cands[-1] if cands else None
+def last_path(run_dir: str | Path) -> Path:
+    """A run folder's resume checkpoint, ``<run_dir>/checkpoints/last.pt`` (it may not exist yet)."""
+    return Path(run_dir) / CHECKPOINT_DIR / LAST

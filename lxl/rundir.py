@@ -120,7 +120,7 @@ def check_resumable(folder: Path, config: DictConfig) -> None:
     from lxl import checkpoint as ckpt
     from lxl.config import config_hash, resume_mismatch
 
-    last = folder / ckpt.CHECKPOINT_DIR / ckpt.LAST
+    last = ckpt.last_path(folder)
     if last.is_file():
         task = OmegaConf.to_container(config, resolve=False)
         task.pop("hydra", None)  # the task's config, as the run itself hashes it (Hydra's node does not resolve yet)

@@ -409,8 +409,8 @@ class Trainer:
     def resume_point(self) -> tuple[Path | None, dict | None]:
         """The checkpoint to continue (``resume=true``), loaded once and checked against this configuration
         before anything else is touched (the MLflow run included)."""
-        path = latest_for(self.cfg, self.run_dir) if self.cfg.resume else None
-        if path is None:
+        path = ckpt.last_path(self.run_dir)
+        if not (self.cfg.resume and path.is_file()):
             if self.cfg.resume:
                 log.info("resume=true: no checkpoint under %s yet; starting a new run", self.run_dir)
             return None, None
@@ -548,12 +548,6 @@ def parameter_counts(model: torch.nn.Module) -> dict[str, int]:
     for name, child in model.named_children():
         out[f"params/{name}"] = sum(p.numel() for p in child.parameters())
     return out
-
-
-def latest_for(cfg: DictConfig, run_dir: Path) -> Path | None:
-    """The checkpoint to resume: the run folder's own ``checkpoints/last.pt`` (a multirun job's folder is its own)."""
-    path = run_dir / ckpt.CHECKPOINT_DIR / ckpt.LAST
-    return path if path.is_file() else None
 
 
 # ---------------------------------------------------------------------------------------------------- app ---
