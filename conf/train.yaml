@@ -33,7 +33,7 @@ evaluation:
 hydra:
   callbacks:
     output_guard:   # never over a finished run, never into a foreign folder, one process per folder
-      _target_: lxl.rundir.OutputDirGuard
+      _target_: lxl.harness.rundir.OutputDirGuard
   help:
     app_name: lxl-train
     header: "lxl-train: train and evaluate LXL / LXL-R (lxl ${lxl.version:}). Usage: lxl-train [key=value ...]"

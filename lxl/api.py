@@ -16,7 +16,7 @@ from hydra import compose as hydra_compose
 from hydra import initialize_config_dir
 from omegaconf import DictConfig
 
-import lxl.config  # noqa: F401  (registers the OmegaConf resolvers used by conf/)
+import lxl.harness.config  # noqa: F401  (registers the OmegaConf resolvers used by conf/)
 from lxl.build import build_grid, build_model
 
 __all__ = ["build_grid", "build_model", "compose", "config_dir"]

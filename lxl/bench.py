@@ -680,8 +680,8 @@ def compare_precisions(model, cfg, evalset, tolerance: PrecisionTolerance, dtype
     import numpy as np
 
     from lxl.data.pipeline import build_loader
-    from lxl.engine import evaluate_predictions, predict_split
     from lxl.eval.metric_names import META, META_NUM_VALID_GT, PROTOCOL_REGIONS, primary_region, primary_score
+    from lxl.harness.predict import evaluate_predictions, predict_split
 
     protocol = str(cfg.dataset.kind)
     regions, primary = PROTOCOL_REGIONS[protocol], primary_region(protocol)

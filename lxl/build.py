@@ -11,7 +11,7 @@ from lxl.head import CenterHead
 from lxl.image import DepthHead, ImageEncoder
 from lxl.model import CameraBranch, Detector, OccupancyNet
 from lxl.radar import RadarBranch
-from lxl.view_transform import DEPTH, RADAR_OCCUPANCY, VIEW_TRANSFORMS
+from lxl.view_transform import DEPTH, RADAR_OCCUPANCY, VIEW_TRANSFORMS, build_view_transform
 
 MODALITIES = ("radar", "camera")
 
@@ -61,14 +61,12 @@ def build_head(cfg: DictConfig, grid: Grid, in_channels: int) -> CenterHead:
 
 def build_camera(cfg: DictConfig, grid: Grid) -> tuple[CameraBranch, bool]:
     """The camera branch; also says whether the view transform needs the radar occupancy."""
-    vt_cfg = _plain(cfg.view_transform)
-    vt_cls = VIEW_TRANSFORMS.get(vt_cfg.pop("name"))
+    vt_cls = VIEW_TRANSFORMS.get(cfg.view_transform.name)
     encoder = ImageEncoder(**_plain(cfg.image))
     depth_head = None
     if DEPTH in vt_cls.needs:
         depth_head = DepthHead(encoder.out_channels, depth_bins=grid.depth_bins, num_levels=len(encoder.strides))
-    vt = vt_cls(grid=grid, in_channels=encoder.out_channels, out_channels=encoder.out_channels,
-                strides=tuple(encoder.strides), **vt_cfg)
+    vt = build_view_transform(cfg.view_transform, grid, encoder.out_channels, encoder.strides)
     cam = CameraBranch(encoder, vt, depth_head, image_mean=tuple(cfg.dataset.image_mean),
                        image_std=tuple(cfg.dataset.image_std))
     return cam, RADAR_OCCUPANCY in vt_cls.needs

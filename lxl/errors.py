@@ -1,4 +1,5 @@
-"""One error type for bad input: it always names the file, the field and what was expected."""
+"""The error types for user mistakes: bad input data (naming the file, the field and what was expected) and bad
+configuration values (naming the key, what was expected and what was given). Both are reported in one line."""
 
 from __future__ import annotations
 
@@ -34,3 +35,12 @@ class DataFormatError(ValueError):
 
 class ForeignFolderError(DataFormatError):
     """A folder that a writer refuses to write into because it did not create it (a user's data)."""
+
+
+class ConfigError(ValueError):
+    """A user mistake in the configuration: one line naming the key, what was expected and what was given."""
+
+    def __init__(self, key: str, expected: str, got=..., hint: str = "") -> None:
+        self.key, self.expected, self.got = key, expected, got
+        text = f"{key}: expected {expected}" + ("" if got is ... else f", got {got!r}")
+        super().__init__(text + (f"; {hint}" if hint else ""))

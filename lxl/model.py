@@ -18,7 +18,7 @@ from torch import nn
 from lxl.data.torch_data import VOD_IMAGE_MEAN, VOD_IMAGE_STD, normalize_images
 from lxl.geometry import wrap_angle
 from lxl.types import Batch, Detections
-from lxl.view_transform.base import DEPTH, RADAR_OCCUPANCY, RADAR_POINTS, ViewTransform, ViewTransformInput
+from lxl.view_transform.base import ViewTransform, ViewTransformInput
 
 
 class OccupancyNet(nn.Module):
@@ -78,18 +78,11 @@ class CameraBranch(nn.Module):
     def forward(self, batch: Batch, occupancy: torch.Tensor | None):
         levels = self.encode(batch)
         depth, logits = self.predict_depth(levels)
-        needs = self.view_transform.needs
         inp = ViewTransformInput(
-            image_feats=tuple(levels),
-            image_shape=tuple(batch.images.shape[-2:]),
-            img_T_radar=batch.img_T_radar,
-            depth=depth if DEPTH in needs else None,
-            depth_logits=logits if DEPTH in needs else None,
-            radar_occupancy=occupancy if RADAR_OCCUPANCY in needs else None,
-            radar_points=batch.points if RADAR_POINTS in needs else None,
-            radar_points_mask=batch.points_mask if RADAR_POINTS in needs else None,
-            point_features=batch.point_features,
-        )
+            image_feats=tuple(levels), image_shape=tuple(batch.images.shape[-2:]), img_T_radar=batch.img_T_radar,
+            depth=depth, depth_logits=logits, radar_occupancy=occupancy, radar_points=batch.points,
+            radar_points_mask=batch.points_mask, point_features=batch.point_features,
+        ).restrict(self.view_transform.needs)
         return self.view_transform(inp)
 
 

@@ -111,20 +111,6 @@ def _padded(size, d=32):
     return -(-h // d) * d, -(-w // d) * d
 
 
-def _restrict(inp, needs):
-    """``inp`` with every field the plugin did not declare set to None."""
-    from lxl.view_transform.base import DEPTH, RADAR_OCCUPANCY, RADAR_POINTS
-
-    return dataclasses.replace(
-        inp,
-        depth=inp.depth if DEPTH in needs else None,
-        depth_logits=inp.depth_logits if DEPTH in needs else None,
-        radar_occupancy=inp.radar_occupancy if RADAR_OCCUPANCY in needs else None,
-        radar_points=inp.radar_points if RADAR_POINTS in needs else None,
-        radar_points_mask=inp.radar_points_mask if RADAR_POINTS in needs else None,
-    )
-
-
 def _total(out) -> torch.Tensor:
     return out.bev.sum() + sum((v for v in out.aux_losses.values()), torch.zeros((), dtype=out.bev.dtype))
 
@@ -159,7 +145,7 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
     assert vt.out_channels == out_channels, f"out_channels attribute {vt.out_channels} != {out_channels}"
     name = getattr(plugin_cls, "name", plugin_cls.__name__) or plugin_cls.__name__
     vt.train()
-    x = _restrict(inp, needs)
+    x = inp.restrict(needs)
     out = vt(x)
     b = inp.img_T_radar.shape[0]
     assert tuple(out.bev.shape) == (b, out_channels, grid.ny, grid.nx), (
@@ -208,11 +194,11 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
             assert torch.isfinite(empty.bev).all(), f"{name}: non-finite output for a frame with no radar points"
         # dtype follows the inputs
         vt64 = copy.deepcopy(vt).double()
-        out64 = vt64(_restrict(_cast(inp, torch.float64), needs))
+        out64 = vt64(_cast(inp, torch.float64).restrict(needs))
         assert out64.bev.dtype == torch.float64, f"{name}: output dtype {out64.bev.dtype} for float64 inputs"
         if torch.cuda.is_available():
             vtc = copy.deepcopy(vt).cuda()
-            outc = vtc(_restrict(_cast(inp, torch.float32, "cuda"), needs))
+            outc = vtc(_cast(inp, torch.float32, "cuda").restrict(needs))
             assert outc.bev.is_cuda, f"{name}: output not on the inputs' CUDA device"
     return {"out_shape": tuple(out.bev.shape), "needs": sorted(needs), "aux_losses": sorted(out.aux_losses)}
 

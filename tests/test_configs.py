@@ -3,7 +3,7 @@
 import pytest
 
 from lxl.api import build_model, compose, config_dir
-from lxl.config import check_run_config
+from lxl.harness.config import check_run_config
 from lxl.view_transform import VIEW_TRANSFORMS
 
 EXPERIMENTS = sorted(p.stem for p in (config_dir() / "experiment").glob("*.yaml"))

@@ -5,7 +5,7 @@ import torch
 
 from lxl.api import build_model, compose
 from lxl.data.pipeline import build_dataset, build_loader, ensure_dataset, feature_stats
-from lxl.engine import evaluate_predictions, predict_split
+from lxl.harness.predict import evaluate_predictions, predict_split
 
 
 @pytest.mark.slow

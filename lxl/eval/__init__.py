@@ -5,7 +5,7 @@
   official numbers (``*_exact`` keys);
 * :mod:`lxl.eval.export`: KITTI prediction files from radar-frame boxes, and LXL's prediction filter
   (:func:`filter_valid_predictions` / :func:`valid_box_mask`);
-* ``lxl-kitti-eval`` (:mod:`lxl.eval.cli`): the command line; ``python -m lxl.eval.bench``: speed check.
+* ``lxl-kitti-eval`` (:mod:`lxl.eval.cli`): the command line; ``python -m lxl.eval.speed``: speed check.
 
 Implementation: :mod:`lxl.eval.iou` (the devkit's float32 rotated IoU, vectorised), :mod:`lxl.eval.core`
 (two-pass KITTI matching, thresholds, curves, AP formulas), :mod:`lxl.eval.protocols` (ignore rules).

@@ -25,8 +25,8 @@ from pathlib import Path
 from lxl.errors import DataFormatError
 from lxl.eval import metric_names as mn
 from lxl.eval.api import evaluate
+from lxl.eval.formatting import format_table, write_json_atomic
 from lxl.eval.protocols import DEFAULT_DISTANCE_EDGES, PROTOCOLS
-from lxl.eval.report import format_table, write_json_atomic
 
 PROG = "lxl-kitti-eval"
 

@@ -20,12 +20,12 @@ import sys
 import time
 from pathlib import Path
 
-from lxl.config import default_tracking_uri
 from lxl.eval.metric_names import AP_FORMULAS, R11, R40, TJ4D_AP, primary_region
+from lxl.harness.config import default_tracking_uri
+from lxl.harness.sweep import SweepFileError, default_output, default_report, load_sweep, preset_of, run_in
 from lxl.io import write_text_atomic
 from lxl.report.runs import ReportError, RunIdentity, select_runs
 from lxl.report.tables import plot, records_from_runs, render_report
-from lxl.sweep import SweepFileError, default_output, default_report, load_sweep, preset_of, run_in
 
 PROTOCOL_NAMES = {"vod": "View-of-Delft", "tj4d": "TJ4DRadSet"}
 FORMULA_NAMES = {R11: "R11", R40: "R40", TJ4D_AP: "TJ4D released formula"}

@@ -1,7 +1,7 @@
 """What a sweep's runs are: which preset of the sweep file and which dataset each run was trained with, read from
 the run's tags and params (never assumed from the command line), so that a report names what it reports.
 
-``lxl.train`` tags every run with ``preset`` (the Hydra ``experiment`` choice), ``dataset`` (the dataset kind,
+``lxl.harness.train`` tags every run with ``preset`` (the Hydra ``experiment`` choice), ``dataset`` (the dataset kind,
 i.e. the evaluation protocol) and ``synthetic``, and logs the resolved config as params. A run belongs to the
 sweep-file preset whose experiment equals its ``preset`` tag and whose composed config agrees with the run's params
 on every key that some preset of the file overrides (two presets of one experiment, e.g. TJ4D ``paper`` and
@@ -17,8 +17,8 @@ from pathlib import Path
 import yaml
 from omegaconf import DictConfig, OmegaConf
 
-from lxl.config import NON_SEMANTIC_KEYS, NON_SEMANTIC_TRAINER_KEYS
 from lxl.eval.metric_names import PROTOCOL_REGIONS
+from lxl.harness.config import NON_SEMANTIC_KEYS, NON_SEMANTIC_TRAINER_KEYS
 
 NAMES = {"vod": "VoD", "tj4d": "TJ4DRadSet"}
 
@@ -67,7 +67,7 @@ def _same(a, b) -> bool:
 
 
 def _semantic(key: str) -> bool:
-    """Whether a config key changes what a run computes (as ``lxl.config.config_hash`` counts it): a preset's
+    """Whether a config key changes what a run computes (as ``lxl.harness.config.config_hash`` counts it): a preset's
     ``trainer.num_workers`` or ``trainer.progress`` does not tell runs apart."""
     top, _, rest = key.partition(".")
     return top not in NON_SEMANTIC_KEYS and not (top == "trainer" and rest in NON_SEMANTIC_TRAINER_KEYS)

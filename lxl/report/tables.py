@@ -11,7 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from lxl.eval.metric_names import BOX_METRICS, map_key
 
-FINAL = "final"  # metric prefix of the final evaluation (lxl.train)
+FINAL = "final"  # metric prefix of the final evaluation (lxl.harness.train)
 
 
 @dataclass

@@ -22,6 +22,7 @@ from lxl.view_transform.base import (
     ViewTransform,
     ViewTransformInput,
     ViewTransformOutput,
+    build_view_transform,
 )
 
 __all__ = [
@@ -35,4 +36,5 @@ __all__ = [
     "ViewTransform",
     "ViewTransformInput",
     "ViewTransformOutput",
+    "build_view_transform",
 ]

@@ -12,10 +12,12 @@ Shapes: B batch, N cameras, C channels, h_l w_l feature map of level l, D depth 
 from __future__ import annotations
 
 from abc import abstractmethod
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import torch
+from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
 from lxl.geometry.grid import Grid
@@ -54,6 +56,19 @@ class ViewTransformInput:
     radar_points: torch.Tensor | None = None
     radar_points_mask: torch.Tensor | None = None
     point_features: tuple[str, ...] = ()
+
+    def restrict(self, needs: frozenset[str]) -> ViewTransformInput:
+        """The same input with every field outside ``needs`` set to None (what a plugin declaring ``needs`` gets:
+        the detector, the contract check and the benchmark all pass inputs through here)."""
+        keep_depth, keep_points = DEPTH in needs, RADAR_POINTS in needs
+        return replace(
+            self,
+            depth=self.depth if keep_depth else None,
+            depth_logits=self.depth_logits if keep_depth else None,
+            radar_occupancy=self.radar_occupancy if RADAR_OCCUPANCY in needs else None,
+            radar_points=self.radar_points if keep_points else None,
+            radar_points_mask=self.radar_points_mask if keep_points else None,
+        )
 
 
 @dataclass
@@ -115,6 +130,26 @@ def _validate_plugin(name: str, cls: type) -> None:
 VIEW_TRANSFORMS: Registry[ViewTransform] = Registry(
     "view transform", ViewTransform, entry_point_group="lxl.view_transforms", validate=_validate_plugin
 )
+
+
+def build_view_transform(
+    cfg: Mapping, grid: Grid, in_channels: int, strides: Sequence[int], **overrides
+) -> ViewTransform:
+    """The plugin a ``conf/view_transform/<name>.yaml`` node describes, wired to the image branch.
+
+    The one place a plugin is constructed (detector builder, contract check, benchmark, tests).
+
+    Args:
+        cfg: the ``view_transform`` config node (``name`` + the plugin's keyword arguments), resolved or not.
+        grid: the BEV/voxel grid.
+        in_channels: C of the image features; the output BEV has as many channels.
+        strides: the image-feature strides of the levels.
+        **overrides: keyword arguments replacing the node's (e.g. ``impl="literal"``).
+    """
+    kwargs = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    kwargs.update(overrides)
+    cls = VIEW_TRANSFORMS.get(kwargs.pop("name"))
+    return cls(grid=grid, in_channels=in_channels, out_channels=in_channels, strides=tuple(strides), **kwargs)
 
 
 class HeightCompression(nn.Module):

@@ -255,7 +255,8 @@ def test_ensure_dataset_creates_an_explicitly_synthetic_root(tmp_path):
 
 def test_lxl_train_with_a_real_dataset_root_but_no_dataset_choice_touches_nothing(tmp_path, real_copy, lxl_env):
     before = _snapshot(real_copy)
-    p = subprocess.run([sys.executable, "-m", "lxl.train", "experiment=smoke", f"paths.output_dir={tmp_path}/out",
+    p = subprocess.run([sys.executable, "-m", "lxl.harness.train", "experiment=smoke",
+                        f"paths.output_dir={tmp_path}/out",
                         f"dataset.root={real_copy}", "tracking.enabled=false"],
                        capture_output=True, text=True, env=lxl_env, timeout=300)
     assert p.returncode == 2

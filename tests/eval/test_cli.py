@@ -12,7 +12,7 @@ import pytest
 from lxl.errors import DataFormatError
 from lxl.eval import evaluate
 from lxl.eval.cli import main
-from lxl.eval.report import write_json_atomic
+from lxl.eval.formatting import write_json_atomic
 
 DATA = Path(__file__).parent / "data"
 GOOD_GT = "Car 0 0 0.1 100 100 200 200 1.5 1.8 4.0 0.0 1.5 10.0 0.0\n"

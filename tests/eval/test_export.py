@@ -22,8 +22,8 @@ from lxl.eval import (
     valid_box_mask,
     write_predictions,
 )
-from lxl.eval.bench import CAM_T_RADAR, IMAGE_SIZE, VOD_P2, make_vod_like_set, write_label_dir
 from lxl.eval.export import image_boxes_unclipped
+from lxl.eval.speed import CAM_T_RADAR, IMAGE_SIZE, VOD_P2, make_vod_like_set, write_label_dir
 from lxl.geometry import radar_to_camera_boxes, wrap_angle
 
 

@@ -208,7 +208,7 @@ def test_ground_truth_against_itself_is_100_with_the_exact_iou(goldens):
 def test_near_pairs_are_exactly_the_circle_test_pairs():
     """The z-window candidate search finds exactly the pairs the all-pairs circle test keeps."""
     from lxl.eval import core
-    from lxl.eval.bench import make_vod_like_set
+    from lxl.eval.speed import make_vod_like_set
 
     gt, pred = make_vod_like_set(n_frames=40, n_gt=15, n_dets=30, seed=4)
     fid = sorted(gt)[3]  # a huge box and a DontCare-sized one in one frame

@@ -1,12 +1,12 @@
-"""The VoD-sized benchmark set evaluates (the speed itself is measured by ``python -m lxl.eval.bench``)."""
+"""The VoD-sized benchmark set evaluates (the speed itself is measured by ``python -m lxl.eval.speed``)."""
 
 from __future__ import annotations
 
 import pytest
 
 from lxl.eval import evaluate_labels
-from lxl.eval.bench import main as bench_main
-from lxl.eval.bench import make_vod_like_set
+from lxl.eval.speed import main as bench_main
+from lxl.eval.speed import make_vod_like_set
 
 
 @pytest.mark.slow

@@ -5,8 +5,8 @@ import pytest
 
 from lxl.data import open_dataset
 from lxl.data.readers import read_image_size
-from lxl.engine import evaluate_predictions
 from lxl.eval.export import FramePredictions
+from lxl.harness.predict import evaluate_predictions
 
 PCR = (0.0, -25.6, -3.0, 51.2, 25.6, 2.0)
 CLASSES = ("Car", "Pedestrian", "Cyclist")

@@ -49,7 +49,8 @@ def test_training_against_a_real_mlflow_server(tmp_path, smoke_data, lxl_env):
             time.sleep(0.5)
         out = tmp_path / "run"
         p = subprocess.run(
-            [sys.executable, "-m", "lxl.train", "experiment=smoke", f"paths.output_dir={out}", f"paths.root={tmp_path}",
+            [sys.executable, "-m", "lxl.harness.train", "experiment=smoke", f"paths.output_dir={out}",
+             f"paths.root={tmp_path}",
              f"paths.data_dir={smoke_data}", f"tracking.uri={base}", "tracking.experiment=served",
              "trainer.max_steps=3"], env=lxl_env, capture_output=True, text=True, timeout=600)
         assert p.returncode == 0, p.stderr[-3000:]

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
+from lxl.harness.sweep import load_sweep, primary_summary, report_command
 from lxl.report.cli import main as _report_main
 from lxl.report.runs import preset_signatures
-from lxl.sweep import load_sweep, primary_summary, report_command
 from lxl.track.mlflow import Tracker
 
 
@@ -31,7 +31,7 @@ VOD_DATA = {"dataset.kind": "vod", "dataset.synth.frames": 300, "dataset.synth.s
 
 
 def _tags(preset, dataset="vod", synthetic=True, sweep="ablation"):
-    """The tags lxl.train sets (``preset`` is the Hydra experiment choice)."""
+    """The tags lxl.harness.train sets (``preset`` is the Hydra experiment choice)."""
     return {"sweep": sweep, "git_commit": "abc123", "preset": preset, "dataset": dataset, "synthetic": synthetic,
             "config_hash": "0" * 16, "kind": "train", "valid_box_filter": True}
 
@@ -157,7 +157,7 @@ def test_mixed_datasets_are_refused(store, tmp_path, capsys):
 
 
 def _tj4d_run(tracker, model, seed, map3d, mapbev, values, preset="lxl_tj4d"):
-    """A run as lxl.train logs it on TJ4D: the preset's config values as params, TJ4D regions and breakdowns."""
+    """A run as lxl.harness.train logs it on TJ4D: the preset's config values as params, TJ4D regions and breakdowns."""
     tracker.start(f"{model}-{seed}", tags=_tags(preset, dataset="tj4d", sweep="tj4d_main"))
     tracker.log_params({"model": model, "model.name": model, "seed": seed, "dataset.kind": "tj4d",
                         "dataset.synth.frames": 300, "dataset.synth.seed": 0, "dataset.synth.image_size": "[1280, 960]",

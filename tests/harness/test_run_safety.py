@@ -12,15 +12,16 @@ from pathlib import Path
 
 import pytest
 
-from lxl import checkpoint as ckpt
-from lxl import rundir
+from lxl.harness import checkpoint as ckpt
+from lxl.harness import rundir
 from lxl.track.mlflow import runs_of_experiment
 
 PY = sys.executable
 
 
 def train(args, env, timeout=600):
-    return subprocess.run([PY, "-m", "lxl.train", *args], env=env, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([PY, "-m", "lxl.harness.train", *args], env=env, capture_output=True, text=True,
+                          timeout=timeout)
 
 
 def smoke(out, data, *extra, root=None):
@@ -154,7 +155,7 @@ def test_sigterm_stops_cleanly_and_resume_continues_exactly(tmp_path, smoke_data
     assert train(smoke(ref, smoke_data, "trainer.visualise_frames=0"), lxl_env).returncode == 0
     out = tmp_path / "stopped"
     args = smoke(out, smoke_data, "trainer.visualise_frames=0", "trainer.checkpoint_every=100")
-    proc = subprocess.Popen([PY, "-m", "lxl.train", *args], env=lxl_env, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([PY, "-m", "lxl.harness.train", *args], env=lxl_env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     last = out / "checkpoints" / "last.pt"
     deadline = time.time() + 300
@@ -189,7 +190,7 @@ def test_files_follow_the_umask(tmp_path):
         "os.umask(int(sys.argv[2], 8))\n"
         "from pathlib import Path\n"
         "from lxl.io import write_json_atomic, write_text_atomic\n"
-        "from lxl.checkpoint import save_atomic\n"
+        "from lxl.harness.checkpoint import save_atomic\n"
         "d = Path(sys.argv[1])\n"
         "write_json_atomic(d / 'a.json', {'x': 1}); write_text_atomic(d / 'b.md', 'x')\n"
         "save_atomic({'w': torch.zeros(2)}, d / 'c.pt')\n"

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from lxl.sweep import load_sweep
-from lxl.sweep import main as sweep_main
+from lxl.harness.sweep import load_sweep
+from lxl.harness.sweep import main as sweep_main
 from lxl.track.mlflow import runs_of_experiment
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -33,7 +33,7 @@ def test_dry_run_prints_the_multirun(capsys):
     assert sweep_main([str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "small", "--seeds", "2",
                        "--launcher", "joblib", "--output", "/tmp/x", "--dry-run"]) == 0
     cmd = capsys.readouterr().out
-    assert "-m lxl.train -m experiment=small" in cmd
+    assert "-m lxl.harness.train -m experiment=small" in cmd
     assert "view_transform=lss_splat,sampling,depth_supervised,crn_occupancy,lxl_occupancy,depth_sampling" in cmd
     assert "seed=0,1 " in cmd and "hydra/launcher=joblib" in cmd and "tracking.sweep=ablation" in cmd
     assert "paths.output_dir=/tmp/x/runs " in cmd and "paths.root" not in cmd  # jobs in runs/, the shared store
@@ -50,7 +50,7 @@ def test_bad_sweep_file(tmp_path, capsys):
 def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
     out = tmp_path / "ablation"
     root = tmp_path / "outputs"  # paths.root: the store every command shares (default ./outputs/mlflow.db)
-    cmd = [PY, "-m", "lxl.sweep", str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "smoke", "--seeds", "1",
+    cmd = [PY, "-m", "lxl.harness.sweep", str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "smoke", "--seeds", "1",
            "--launcher", "joblib", "--jobs", "2", "--output", str(out), f"paths.data_dir={smoke_data}",
            f"paths.root={root}"]
     p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)
@@ -89,7 +89,7 @@ def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
 
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_slurm"])
 def test_launchers_compose(launcher, tmp_path, lxl_env):
-    p = subprocess.run([PY, "-m", "lxl.train", "experiment=smoke", f"paths.output_dir={tmp_path}",
+    p = subprocess.run([PY, "-m", "lxl.harness.train", "experiment=smoke", f"paths.output_dir={tmp_path}",
                         f"hydra/launcher={launcher}", "--cfg", "hydra"], env=lxl_env, capture_output=True, text=True,
                        timeout=120)
     assert p.returncode == 0, p.stderr[-2000:]
@@ -103,7 +103,7 @@ def test_tj4d_main_end_to_end_at_the_smoke_preset(tmp_path, lxl_env):
     """The TJ4DRadSet table (LXL-R vs LXL) from the sweep file to the report: every job trains, validates with the
     TJ4D protocol (no entire_area region) and the report shows the within-70 m numbers."""
     out, root = tmp_path / "tj4d_main", tmp_path / "outputs"
-    cmd = [PY, "-m", "lxl.sweep", str(ROOT / "sweeps" / "tj4d_main.yaml"), "--preset", "smoke", "--seeds", "1",
+    cmd = [PY, "-m", "lxl.harness.sweep", str(ROOT / "sweeps" / "tj4d_main.yaml"), "--preset", "smoke", "--seeds", "1",
            "--launcher", "joblib", "--jobs", "2", "--output", str(out), f"paths.data_dir={tmp_path}/data",
            f"paths.root={root}", "dataset.synth.image_size=[320,240]"]
     p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)

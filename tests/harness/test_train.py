@@ -9,14 +9,14 @@ import time
 import pytest
 import torch
 
-from lxl import checkpoint as ckpt
+from lxl.harness import checkpoint as ckpt
 from lxl.track.mlflow import runs_of_experiment
 
 PY = sys.executable
 
 
 def train(args, env, timeout=600, check=True):
-    p = subprocess.run([PY, "-m", "lxl.train", *args], env=env, capture_output=True, text=True, timeout=timeout)
+    p = subprocess.run([PY, "-m", "lxl.harness.train", *args], env=env, capture_output=True, text=True, timeout=timeout)
     if check and p.returncode != 0:
         raise AssertionError(
             f"lxl-train {' '.join(args)} failed ({p.returncode}):\n{p.stdout[-3000:]}\n{p.stderr[-5000:]}")
@@ -89,7 +89,7 @@ def test_same_seed_same_metrics(smoke_run, tmp_path, smoke_data, lxl_env):
 def test_resume_after_sigkill_is_exact(smoke_run, tmp_path, smoke_data, lxl_env):
     out = tmp_path / "killed"
     args = smoke_args(out, smoke_data)
-    proc = subprocess.Popen([PY, "-m", "lxl.train", *args], env=lxl_env, stdout=subprocess.DEVNULL,
+    proc = subprocess.Popen([PY, "-m", "lxl.harness.train", *args], env=lxl_env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     last = out / "checkpoints" / "last.pt"
     deadline = time.time() + 300
@@ -152,7 +152,7 @@ def test_ddp_two_ranks(tmp_path, lxl_env, smoke_data):
     out = tmp_path / "ddp"
     env = dict(lxl_env, OMP_NUM_THREADS="1")
     p = subprocess.run(
-        [PY, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "lxl.train",
+        [PY, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "lxl.harness.train",
          *smoke_args(out, smoke_data, "trainer.max_steps=3", "trainer.visualise_frames=0")],
         env=env, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-4000:]
@@ -167,7 +167,7 @@ def test_ddp_two_ranks(tmp_path, lxl_env, smoke_data):
 
 def test_lxl_eval_reproduces_the_final_metrics(smoke_run, tmp_path, lxl_env):
     out = tmp_path / "eval"
-    p = subprocess.run([PY, "-m", "lxl.evaluate", f"checkpoint={smoke_run}/checkpoints/best.pt",
+    p = subprocess.run([PY, "-m", "lxl.harness.evaluate", f"checkpoint={smoke_run}/checkpoints/best.pt",
                         f"paths.output_dir={out}", f"paths.root={out}"], env=lxl_env, capture_output=True, text=True,
                        timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
@@ -190,7 +190,8 @@ def test_lxl_eval_reproduces_the_final_metrics(smoke_run, tmp_path, lxl_env):
 def test_lxl_eval_checkpoint_mistakes_are_one_line(tmp_path, lxl_env, arg, needle):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     args = [arg.format(tmp=tmp_path)] if arg else []
-    p = subprocess.run([PY, "-m", "lxl.evaluate", *args, f"paths.output_dir={tmp_path}/out", f"paths.root={tmp_path}"],
+    p = subprocess.run([PY, "-m", "lxl.harness.evaluate", *args, f"paths.output_dir={tmp_path}/out",
+                        f"paths.root={tmp_path}"],
                        env=lxl_env, capture_output=True, text=True, timeout=120)
     lines = [x for x in p.stderr.splitlines() if x.strip()]
     assert p.returncode == 2 and len(lines) == 1 and needle in lines[0], p.stderr
@@ -200,9 +201,10 @@ def test_lxl_eval_checkpoint_mistakes_are_one_line(tmp_path, lxl_env, arg, needl
 def test_version_and_help_name_lxl(lxl_env):
     from lxl import __version__
 
-    for mod in ("lxl.train", "lxl.evaluate"):
+    for mod in ("lxl.harness.train", "lxl.harness.evaluate"):
         p = subprocess.run([PY, "-m", mod, "--version"], env=lxl_env, capture_output=True, text=True, timeout=60)
         assert p.returncode == 0 and p.stdout.strip() == f"lxl {__version__}"
-    p = subprocess.run([PY, "-m", "lxl.train", "--help"], env=lxl_env, capture_output=True, text=True, timeout=60)
+    p = subprocess.run([PY, "-m", "lxl.harness.train", "--help"], env=lxl_env, capture_output=True, text=True,
+                       timeout=60)
     assert p.returncode == 0 and "lxl-train" in p.stdout and f"lxl {__version__}" in p.stdout
     assert "powered by Hydra" not in p.stdout

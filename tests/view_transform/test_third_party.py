@@ -211,7 +211,7 @@ def test_readme_plugin_package_installs_and_trains(mode, readme_project, tmp_pat
         run([py, "-m", "pytest", "-q", "-p", "no:cacheprovider", readme_project / "tests"], env, tmp_path)
 
     out = tmp_path / "run"
-    run([py, "-m", "lxl.train", "experiment=smoke", "view_transform=gain_sampling", f"paths.output_dir={out}",
+    run([py, "-m", "lxl.harness.train", "experiment=smoke", "view_transform=gain_sampling", f"paths.output_dir={out}",
          f"paths.data_dir={smoke_data}", "trainer.epochs=1", "trainer.max_steps=1", "trainer.limit_val_frames=1",
          "trainer.visualise_frames=0"], env, tmp_path)
     resolved = yaml.safe_load((out / "config_resolved.yaml").read_text())

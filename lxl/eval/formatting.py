@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from lxl.eval import metric_names as mn
-from lxl.io import jsonable, write_json_atomic  # noqa: F401  (re-exported: the evaluator's JSON writer)
+from lxl.io import jsonable, write_json_atomic  # noqa: F401
 
 
 def _classes_and_metrics(result: dict) -> tuple[list[str], list[str]]:

@@ -1,6 +1,6 @@
 """Data-loading benchmark: decode time of one VoD-size frame and DataLoader throughput.
 
-    python -m lxl.data.bench [--frames 8] [--repeats 5] [--workers 2]
+    python -m lxl.data.throughput [--frames 8] [--repeats 5] [--workers 2]
 
 Protocol: a synthetic VoD dataset at the real camera size (1936x1216 JPEG, 5-scan radar) is generated in a
 temporary folder; "decode" is one ``reader[i]`` (JPEG decode + radar + calib + label parsing), median and

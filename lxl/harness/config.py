@@ -11,6 +11,8 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from lxl.errors import ConfigError  # noqa: F401  (re-exported: the harness raises it)
+
 # Keys that do not change what a run computes: excluded from the config hash used to skip finished runs.
 NON_SEMANTIC_KEYS = ("paths", "hydra", "resume", "tracking", "run_name")
 NON_SEMANTIC_TRAINER_KEYS = ("num_workers", "log_every", "checkpoint_every", "progress", "device")
@@ -73,15 +75,6 @@ def flatten(d: dict, prefix: str = "") -> dict[str, object]:
 
 
 register_resolvers()
-
-
-class ConfigError(ValueError):
-    """A user mistake in the configuration: one line naming the key, what was expected and what was given."""
-
-    def __init__(self, key: str, expected: str, got=..., hint: str = "") -> None:
-        self.key, self.expected, self.got = key, expected, got
-        text = f"{key}: expected {expected}" + ("" if got is ... else f", got {got!r}")
-        super().__init__(text + (f"; {hint}" if hint else ""))
 
 
 def resume_mismatch(checkpoint: str | Path, stored_hash, current_hash: str) -> ConfigError:

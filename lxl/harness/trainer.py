@@ -1,15 +1,5 @@
-"""``lxl-train``: the Hydra training app (``conf/train.yaml``).
-
-    lxl-train experiment=small view_transform=sampling
-    lxl-train -m experiment=small view_transform=sampling,lxl_occupancy seed=0,1 hydra/launcher=joblib
-    torchrun --standalone --nproc_per_node=2 -m lxl.train experiment=small paths.output_dir=outputs/ddp
-
-Every run writes under one root (``paths.output_dir``; a multirun job under ``<root>/<job number>``): Hydra's
-config, the log, ``checkpoints/{last,best}.pt`` (atomic; weights-only loadable), ``predictions/`` (KITTI files of
-the best checkpoint), ``vis/`` and ``final_metrics.json``; the MLflow sqlite store and artifacts live at the
-root. ``resume=true`` continues exactly from the latest checkpoint. A run that raises is recorded as FAILED in
-MLflow; inside a multirun the other jobs go on.
-"""
+"""The Trainer: one configuration trained with per-epoch official validation, best/last checkpoints and
+exact resumption; the epoch sampler and Adam momentum cycle it uses."""
 
 from __future__ import annotations
 
@@ -17,114 +7,41 @@ import copy
 import json
 import logging
 import math
-import os
-import signal
-import subprocess
-import sys
-import threading
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import hydra
 import torch
-import torch.distributed as torch_dist
-from hydra.core.hydra_config import HydraConfig
-from hydra.types import RunMode
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
-from lxl import __version__, rundir
-from lxl import checkpoint as ckpt
-from lxl.api import config_dir
 from lxl.build import build_model
-from lxl.config import ConfigError, check_run_config, config_hash, flatten, resolved_container, resume_mismatch
 from lxl.data.pipeline import build_dataset, ensure_dataset, feature_stats
 from lxl.data.torch_data import Collate
-from lxl.engine import evaluate_predictions, predict_split
-from lxl.errors import DataFormatError
 from lxl.eval import flatten as flatten_metrics
 from lxl.eval import metric_names as mn
+from lxl.harness import checkpoint as ckpt
+from lxl.harness.config import config_hash, flatten, resolved_container, resume_mismatch
+from lxl.harness.predict import evaluate_predictions, predict_split
+from lxl.harness.runtime import (
+    PRECISIONS,
+    DistInfo,
+    StopRequest,
+    barrier,
+    default_run_name,
+    git_commit,
+    hydra_choices,
+    parameter_counts,
+    pick_device,
+    visualise,
+)
 from lxl.io import write_json_atomic
 
-log = logging.getLogger("lxl.train")
-
-PRECISIONS = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
-# User mistakes and bad input: reported in one line (exit status 2), never as a traceback.
-USER_ERRORS = (ConfigError, DataFormatError, rundir.RunDirError)
-
-
-class RunInterrupted(BaseException):
-    """SIGINT / SIGTERM reached the run (a BaseException, like KeyboardInterrupt: no handler swallows it)."""
-
-    def __init__(self, signum: int) -> None:
-        self.signum = signum
-        super().__init__(signal.Signals(signum).name)
-
-
-class StopRequest:
-    """Ctrl-C / SIGTERM handling. Inside an optimiser step the stop waits for the step to end (the trainer then
-    saves ``last.pt`` and stops, so ``resume=true`` continues exactly there); anywhere else, and at a second
-    signal, it stops at once (``resume=true`` continues from the last checkpoint)."""
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self.deferred = False
-        self._old: dict = {}
-
-    def install(self) -> StopRequest:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, self._handler)
-        return self
-
-    def uninstall(self) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        self._old = {}
-
-    def _handler(self, signum, frame) -> None:
-        first = self.signum is None
-        self.signum = signum
-        if not (self.deferred and first):
-            raise RunInterrupted(signum)
-
-    def check(self) -> None:
-        if self.signum is not None:
-            raise RunInterrupted(self.signum)
-
-
-# ----------------------------------------------------------------------------------------------- helpers ---
-
-
-@dataclass
-class DistInfo:
-    rank: int = 0
-    world: int = 1
-    local_rank: int = 0
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
-
-
-def init_distributed(device_kind: str) -> DistInfo:
-    """torchrun environment -> process group (gloo on CPU, NCCL on GPU)."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1:
-        return DistInfo()
-    if not torch_dist.is_initialized():
-        torch_dist.init_process_group("nccl" if device_kind == "cuda" else "gloo")
-    return DistInfo(rank=torch_dist.get_rank(), world=world, local_rank=int(os.environ.get("LOCAL_RANK", "0")))
-
-
-def barrier(d: DistInfo) -> None:
-    if d.world > 1:
-        torch_dist.barrier()
+log = logging.getLogger("lxl.harness.train")
 
 
 class EpochSampler(Sampler[int]):
@@ -178,55 +95,6 @@ class CyclicBeta1:
         f = self.factor(step)
         for g, base in zip(self.opt.param_groups, self.base):
             g["betas"] = (base * f, g["betas"][1])
-
-
-def git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
-                             text=True, timeout=5)
-        return out.stdout.strip() if out.returncode == 0 else "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
-def pick_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
-
-
-def hydra_choices() -> dict[str, str]:
-    try:
-        return {k: str(v) for k, v in HydraConfig.get().runtime.choices.items() if not k.startswith("hydra/")}
-    except ValueError:  # not under a Hydra app (tests composing by hand)
-        return {}
-
-
-def is_multirun() -> bool:
-    try:
-        return HydraConfig.get().mode == RunMode.MULTIRUN
-    except ValueError:
-        return False
-
-
-def run_dir_of(cfg: DictConfig) -> Path:
-    try:
-        return Path(HydraConfig.get().runtime.output_dir)
-    except ValueError:
-        return Path(cfg.paths.output_dir)
-
-
-def make_tracker(cfg: DictConfig, main: bool):
-    from lxl.track.mlflow import NullTracker, Tracker
-
-    if not main or not cfg.tracking.enabled:
-        return NullTracker()
-    return Tracker(cfg.tracking.uri, cfg.tracking.experiment, cfg.tracking.artifact_location)
-
-
-def default_run_name(cfg: DictConfig) -> str:
-    ch = hydra_choices()
-    return cfg.run_name or f"{ch.get('experiment', cfg.model.name)}-{cfg.view_transform.name}-s{cfg.seed}"
 
 
 # ------------------------------------------------------------------------------------------------ trainer ---
@@ -473,9 +341,10 @@ class Trainer:
             if run_id:
                 self.tracker.attach(run_id)
                 return
+        commit = git_commit()
         tags = {"config_hash": self.hash, "kind": "train", "view_transform": cfg.view_transform.name,
-                "model": cfg.model.name, "seed": cfg.seed, "git_commit": git_commit(),
-                "mlflow.source.git.commit": git_commit(), "dataset": cfg.dataset.kind,
+                "model": cfg.model.name, "seed": cfg.seed, "git_commit": commit,
+                "mlflow.source.git.commit": commit, "dataset": cfg.dataset.kind,
                 "synthetic": cfg.dataset.get("synth") is not None, "run_dir": str(self.run_dir),
                 "valid_box_filter": bool(cfg.evaluation.valid_box_filter)}
         ch = hydra_choices()
@@ -520,154 +389,12 @@ class Trainer:
         print(closing_summary(metrics, s.best_epoch, self.run_dir, self.tracker), flush=True)
         return final
 
-
-def visualise(dataset, preds, out_dir: Path, n: int, cfg: DictConfig) -> list[Path]:
-    """The image with projected GT and predicted boxes and the BEV with radar points, GT and predictions."""
-    if n <= 0:
-        return []
-    from lxl.build import build_grid
-    from lxl.report.vis import draw_bev, draw_image
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    reader = dataset.reader
-    for fid in reader.frame_ids[:n]:
-        raw = reader.load(fid)
-        p = preds.get(fid)
-        boxes = p.boxes if p is not None else None
-        scores = p.scores if p is not None else None
-        if raw.image is not None:
-            paths.append(draw_image(raw, boxes, scores, out_dir / f"{fid}_image.png"))
-        paths.append(draw_bev(raw, boxes, scores, build_grid(cfg), out_dir / f"{fid}_bev.png"))
-    return paths
-
-
-def parameter_counts(model: torch.nn.Module) -> dict[str, int]:
-    out = {"params/total": sum(p.numel() for p in model.parameters()),
-           "params/trainable": sum(p.numel() for p in model.parameters() if p.requires_grad)}
-    for name, child in model.named_children():
-        out[f"params/{name}"] = sum(p.numel() for p in child.parameters())
-    return out
-
-
-# ---------------------------------------------------------------------------------------------------- app ---
-
-
 def closing_summary(metrics: dict, best_epoch: int, run_dir: Path, tracker) -> str:
     """What the user reads at the end of ``lxl-train``: the official table, the best epoch, where everything is."""
-    from lxl.eval.report import format_table
+    from lxl.eval.formatting import format_table
 
     lines = [format_table(metrics), f"best epoch: {best_epoch}", f"run folder: {run_dir}"]
     if tracker.run_id:
         lines.append(f"MLflow run: {tracker.run_id}")
         lines.append(f"MLflow UI:  {tracker.ui_hint()}")
     return "\n".join(lines)
-
-
-def _one_line(e: BaseException) -> str:
-    return str(e).splitlines()[0] if str(e) else type(e).__name__
-
-
-def run(cfg: DictConfig) -> dict | None:
-    """Train one configuration (the body of the Hydra task).
-
-    User mistakes (bad configuration values, malformed data, a folder that must not be written) end the command
-    with one line on stderr and exit status 2; under a multirun the job is recorded FAILED and the others go on.
-    SIGINT / SIGTERM mark the run KILLED (exit status 130 / 143); ``resume=true`` continues it.
-    """
-    multirun = is_multirun()
-    run_dir = run_dir_of(cfg)
-    dist, tracker, stop = DistInfo(), None, None
-    try:
-        check_run_config(cfg)
-        rundir.claim(run_dir, bool(cfg.resume))
-        device = pick_device(cfg.trainer.device)
-        dist = init_distributed(device.type)
-        tracker = make_tracker(cfg, dist.main)
-        h = config_hash(cfg)
-        if dist.main and cfg.tracking.skip_finished:
-            done = tracker.find_finished(h)
-            if done is not None:
-                log.info("skipping: run %s already FINISHED with this configuration (hash %s)", done, h)
-                print(f"lxl-train: skipped: MLflow run {done} already FINISHED with this configuration "
-                      f"(config hash {h}); nothing to do", flush=True)
-                return {"skipped": done}
-        trainer = Trainer(cfg, run_dir, tracker, dist)
-        stop = trainer.stop.install()
-        final = trainer.fit()
-        tracker.finish("FINISHED")
-        return final
-    except RunInterrupted as e:
-        if tracker is not None:
-            tracker.finish("KILLED")
-        msg = f"lxl-train: interrupted by {e}; the run is marked KILLED; continue it with resume=true " \
-              f"paths.output_dir={cfg.paths.output_dir if not multirun else run_dir}"
-        log.warning(msg)
-        print(msg, file=sys.stderr, flush=True)
-        raise SystemExit(128 + e.signum) from None
-    except Exception as e:
-        user_error = isinstance(e, USER_ERRORS)
-        if not user_error:
-            log.exception("run failed: %s", e)
-        elif multirun:  # a single run's user error is the one line printed below
-            log.error("run failed: %s", e)
-        record_failure(cfg, tracker, dist, e)
-        # the error beside the run: a crash, or any failure of a multirun job (whose stderr nobody reads); a
-        # single run's user error is the one line on stderr (and never lands in a folder that holds a run)
-        if dist.main and (not user_error or multirun) and not isinstance(e, rundir.RunDirError):
-            run_dir.mkdir(parents=True, exist_ok=True)
-            (run_dir / "error.txt").write_text(f"{type(e).__name__}: {e}\n")
-        if multirun:  # the rest of the sweep goes on
-            return {"failed": f"{type(e).__name__}: {e}"}
-        if user_error:
-            print(f"lxl-train: error: {_one_line(e)}", file=sys.stderr, flush=True)
-            raise SystemExit(2) from None
-        raise
-    finally:
-        if stop is not None:
-            stop.uninstall()
-        rundir.release(run_dir)
-        if dist.world > 1 and torch_dist.is_initialized():
-            torch_dist.destroy_process_group()
-
-
-def record_failure(cfg: DictConfig, tracker, dist: DistInfo, e: BaseException) -> None:
-    """Mark the run FAILED in MLflow; a run that failed before it was opened is recorded as a new FAILED run
-    (with its sweep tag), so that no job of a sweep goes missing."""
-    if not dist.main or not cfg.tracking.enabled or isinstance(e, rundir.RunDirError):
-        return
-    try:
-        if tracker is None or tracker.run_id is None:
-            from lxl.track.mlflow import Tracker
-
-            tracker = tracker if tracker is not None and hasattr(tracker, "client") else Tracker(
-                cfg.tracking.uri, cfg.tracking.experiment, cfg.tracking.artifact_location)
-            tags = {"kind": "train", "config_hash": config_hash(cfg), "run_dir": str(run_dir_of(cfg))}
-            if cfg.tracking.get("sweep"):
-                tags["sweep"] = cfg.tracking.sweep
-            tracker.start(cfg.get("run_name") or default_run_name(cfg), tags=tags,
-                          parent_run_id=cfg.tracking.get("parent_run_id"))
-            tracker.log_params({**flatten(resolved_container(cfg)), "view_transform": cfg.view_transform.name})
-        tracker.finish("FAILED", error=e)
-    except Exception:  # noqa: BLE001  (the store itself is unusable: the error is still reported)
-        log.warning("could not record the failure in MLflow")
-
-
-@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="train")
-def _hydra_main(cfg: DictConfig):
-    return run(cfg)
-
-
-def main() -> None:
-    if "--version" in sys.argv[1:]:
-        print(f"lxl {__version__}")
-        return
-    _hydra_main()
-
-
-if __name__ == "__main__":
-    # Run the task function from the importable module ``lxl.train`` rather than from ``__main__``, so that
-    # process-based launchers (joblib, submitit) pickle it by reference.
-    from lxl.train import main as _main
-
-    _main()

@@ -4,7 +4,7 @@
 
 The parent process generates the dataset and its feature statistics, creates the MLflow sqlite store, the
 experiment and one parent run *before* any job starts (parallel jobs never race to create them), then runs
-``lxl.train -m`` with the table's axes and seeds. Each job is tagged with the sweep, grouped under the parent
+``lxl.harness.train -m`` with the table's axes and seeds. Each job is tagged with the sweep, grouped under the parent
 run, skips itself when a FINISHED run with an identical configuration exists, and otherwise resumes from its own
 last checkpoint — so re-running an interrupted sweep finishes only what is missing. A failed job is recorded as
 FAILED and the others go on.
@@ -96,7 +96,7 @@ def run_in(run, output: Path) -> bool:
 def report_command(sweep: Path, preset_name: str, output: Path, output_given: bool, uri: str | None = None) -> str:
     """The ``lxl-report`` command line that reports this sweep (printed by ``lxl-sweep`` to be copied);
     ``--tracking-uri`` appears when the store is not the default one."""
-    from lxl.config import default_tracking_uri
+    from lxl.harness.config import default_tracking_uri
 
     cmd = ["lxl-report", str(sweep), "--preset", preset_name]
     if output_given:
@@ -129,7 +129,7 @@ def sweep_overrides(spec: DictConfig, preset: DictConfig, seeds: list[int], outp
     for axis, values in spec.axes.items():
         ov.append(f"{axis}={','.join(str(v) for v in values)}")
     ov.append(f"seed={','.join(str(s) for s in seeds)}")
-    # <output>/runs/<job>: the jobs' run folders (a folder of their own: lxl.train refuses a multirun folder that
+    # <output>/runs/<job>: the jobs' run folders (a folder of their own: lxl-train refuses a multirun folder that
     # holds files it did not write). The MLflow store is the one every lxl command uses by default
     # (<paths.root>/mlflow.db, or $LXL_TRACKING_URI), so that sweeps and single runs compare in one UI; it is made
     # here before the jobs start, and lxl-report reads the runs of this output folder back from it.
@@ -193,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     output = default_output(args.sweep, preset_name, args.output)
     base = sweep_overrides(spec, preset, seeds, output, None, stem, args.launcher, args.jobs, args.overrides)
     if args.dry_run:
-        print(" ".join([sys.executable, "-m", "lxl.train", "-m", *base]))
+        print(" ".join([sys.executable, "-m", "lxl.harness.train", "-m", *base]))
         return 0
     output.mkdir(parents=True, exist_ok=True)
     cfg = prepare(first_combination(base))
@@ -211,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         n_jobs *= len(values)
     print(f"lxl-sweep: {stem} preset {preset_name}: {n_jobs} runs ({len(seeds)} seeds) -> {output}", flush=True)
     t0 = time.time()
-    proc = subprocess.run([sys.executable, "-m", "lxl.train", "-m", *overrides])
+    proc = subprocess.run([sys.executable, "-m", "lxl.harness.train", "-m", *overrides])
     runs = [r for r in runs_of_experiment(uri, spec.mlflow_experiment, f"tags.sweep = '{stem}'")
             if run_in(r, output)]
     status: dict[str, int] = {}

@@ -117,8 +117,8 @@ def check_resumable(folder: Path, config: DictConfig) -> None:
     rewrites the folder's ``.hydra/`` record of the earlier run."""
     from omegaconf import OmegaConf
 
-    from lxl import checkpoint as ckpt
-    from lxl.config import config_hash, resume_mismatch
+    from lxl.harness import checkpoint as ckpt
+    from lxl.harness.config import config_hash, resume_mismatch
 
     last = ckpt.last_path(folder)
     if last.is_file():

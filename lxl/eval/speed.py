@@ -1,6 +1,6 @@
 """Evaluation speed on a View-of-Delft-sized validation set.
 
-    python -m lxl.eval.bench [--frames 1296] [--gt 20] [--dets 50] [--repeat 3] [--disk] [--iou exact]
+    python -m lxl.eval.speed [--frames 1296] [--gt 20] [--dets 50] [--repeat 3] [--disk] [--iou exact]
 
 Generates a seeded random set (radar-frame boxes turned into KITTI labels with :mod:`lxl.eval.export`),
 evaluates it with the VoD protocol (both regions, Car / Pedestrian / Cyclist, 3-D and BEV) ``--repeat``
@@ -113,7 +113,7 @@ def time_cli(gt_dir: Path, pred_dir: Path, out: Path, repeat: int = 3, iou: str 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m lxl.eval.bench", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m lxl.eval.speed", description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=1296)
     ap.add_argument("--gt", type=int, default=20, help="ground-truth objects per frame (about)")
     ap.add_argument("--dets", type=int, default=50, help="detections per frame (about)")

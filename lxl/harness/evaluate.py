@@ -16,22 +16,23 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from lxl import __version__, rundir
-from lxl import checkpoint as ckpt
+from lxl import __version__
 from lxl.api import config_dir
 from lxl.build import build_model
-from lxl.config import ConfigError, check_run_config, flatten, resolved_container
 from lxl.data.pipeline import build_dataset, feature_stats
 from lxl.data.torch_data import Collate
-from lxl.engine import evaluate_predictions, predict_split
 from lxl.errors import DataFormatError
 from lxl.eval import flatten as flatten_metrics
+from lxl.eval.formatting import format_table
 from lxl.eval.metric_names import META
-from lxl.eval.report import format_table
+from lxl.harness import checkpoint as ckpt
+from lxl.harness import rundir
+from lxl.harness.config import ConfigError, check_run_config, flatten, resolved_container
+from lxl.harness.predict import evaluate_predictions, predict_split
+from lxl.harness.runtime import PRECISIONS, git_commit, make_tracker, pick_device, run_dir_of, visualise
 from lxl.io import write_json_atomic
-from lxl.train import PRECISIONS, git_commit, make_tracker, pick_device, run_dir_of, visualise
 
-log = logging.getLogger("lxl.evaluate")
+log = logging.getLogger("lxl.harness.evaluate")
 
 # Settings taken from the eval command line rather than from the checkpoint's config.
 EVAL_TRAINER_KEYS = ("device", "precision", "eval_batch_size", "num_workers", "distance_bins", "tag_key",
@@ -138,6 +139,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from lxl.evaluate import main as _main  # see lxl.train: keep the task function picklable by reference
+    from lxl.harness.evaluate import (
+        main as _main,  # see lxl.harness.train: keep the task function picklable by reference
+    )
 
     _main()

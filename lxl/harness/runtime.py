@@ -1,0 +1,172 @@
+"""Run-time helpers shared by the training and evaluation apps: devices and precisions, torchrun, the
+Hydra run context, the MLflow tracker, Ctrl-C handling, the git commit, parameter counts, visualisations."""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+import signal
+import subprocess
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import torch.distributed as torch_dist
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from omegaconf import DictConfig
+
+log = logging.getLogger("lxl.harness")
+
+PRECISIONS = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+class RunInterrupted(BaseException):
+    """SIGINT / SIGTERM reached the run (a BaseException, like KeyboardInterrupt: no handler swallows it)."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)
+
+
+class StopRequest:
+    """Ctrl-C / SIGTERM handling. Inside an optimiser step the stop waits for the step to end (the trainer then
+    saves ``last.pt`` and stops, so ``resume=true`` continues exactly there); anywhere else, and at a second
+    signal, it stops at once (``resume=true`` continues from the last checkpoint)."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.deferred = False
+        self._old: dict = {}
+
+    def install(self) -> StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def uninstall(self) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
+
+    def _handler(self, signum, frame) -> None:
+        first = self.signum is None
+        self.signum = signum
+        if not (self.deferred and first):
+            raise RunInterrupted(signum)
+
+    def check(self) -> None:
+        if self.signum is not None:
+            raise RunInterrupted(self.signum)
+
+
+# ----------------------------------------------------------------------------------------------- helpers ---
+
+
+@dataclass
+class DistInfo:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(device_kind: str) -> DistInfo:
+    """torchrun environment -> process group (gloo on CPU, NCCL on GPU)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return DistInfo()
+    if not torch_dist.is_initialized():
+        torch_dist.init_process_group("nccl" if device_kind == "cuda" else "gloo")
+    return DistInfo(rank=torch_dist.get_rank(), world=world, local_rank=int(os.environ.get("LOCAL_RANK", "0")))
+
+
+def barrier(d: DistInfo) -> None:
+    if d.world > 1:
+        torch_dist.barrier()
+
+
+@functools.cache
+def git_commit() -> str:
+    """HEAD of the checkout lxl runs from (read once per process), or "unknown"."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=5)
+        return out.stdout.strip() if out.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def hydra_choices() -> dict[str, str]:
+    try:
+        return {k: str(v) for k, v in HydraConfig.get().runtime.choices.items() if not k.startswith("hydra/")}
+    except ValueError:  # not under a Hydra app (tests composing by hand)
+        return {}
+
+
+def is_multirun() -> bool:
+    try:
+        return HydraConfig.get().mode == RunMode.MULTIRUN
+    except ValueError:
+        return False
+
+
+def run_dir_of(cfg: DictConfig) -> Path:
+    try:
+        return Path(HydraConfig.get().runtime.output_dir)
+    except ValueError:
+        return Path(cfg.paths.output_dir)
+
+
+def make_tracker(cfg: DictConfig, main: bool):
+    from lxl.track.mlflow import NullTracker, Tracker
+
+    if not main or not cfg.tracking.enabled:
+        return NullTracker()
+    return Tracker(cfg.tracking.uri, cfg.tracking.experiment, cfg.tracking.artifact_location)
+
+
+def default_run_name(cfg: DictConfig) -> str:
+    ch = hydra_choices()
+    return cfg.run_name or f"{ch.get('experiment', cfg.model.name)}-{cfg.view_transform.name}-s{cfg.seed}"
+
+
+def visualise(dataset, preds, out_dir: Path, n: int, cfg: DictConfig) -> list[Path]:
+    """The image with projected GT and predicted boxes and the BEV with radar points, GT and predictions."""
+    if n <= 0:
+        return []
+    from lxl.build import build_grid
+    from lxl.report.vis import draw_bev, draw_image
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    reader = dataset.reader
+    for fid in reader.frame_ids[:n]:
+        raw = reader.load(fid)
+        p = preds.get(fid)
+        boxes = p.boxes if p is not None else None
+        scores = p.scores if p is not None else None
+        if raw.image is not None:
+            paths.append(draw_image(raw, boxes, scores, out_dir / f"{fid}_image.png"))
+        paths.append(draw_bev(raw, boxes, scores, build_grid(cfg), out_dir / f"{fid}_bev.png"))
+    return paths
+
+
+def parameter_counts(model: torch.nn.Module) -> dict[str, int]:
+    out = {"params/total": sum(p.numel() for p in model.parameters()),
+           "params/trainable": sum(p.numel() for p in model.parameters() if p.requires_grad)}
+    for name, child in model.named_children():
+        out[f"params/{name}"] = sum(p.numel() for p in child.parameters())
+    return out
