@@ -74,9 +74,18 @@ class EpochSampler(Sampler[int]):
 class CyclicBeta1:
     """mmcv's cyclic momentum for Adam-type optimisers: beta1 follows a cosine from its base value to
     ``base * target_ratio[0]`` over the first ``step_ratio_up`` of the iterations and back to
-    ``base * target_ratio[1]``. Stateless in the step, so resuming needs no extra state."""
+    ``base * target_ratio[1]``. Stateless in the step, so resuming needs no extra state.
 
-    def __init__(self, optimizer, total_steps: int, target_ratio=(0.85 / 0.95, 1.0), step_ratio_up=0.4) -> None:
+    Args:
+        optimizer: an Adam-type optimiser (``betas`` in its parameter groups).
+        total_steps: the iterations of the whole schedule.
+        target_ratio: beta1 / base beta1 at the end of the first phase and at the end of the schedule.
+        step_ratio_up: the fraction of ``total_steps`` spent going to ``target_ratio[0]``.
+
+    Values: ``optim.momentum_cycle`` in ``conf/optim/``.
+    """
+
+    def __init__(self, optimizer, total_steps: int, target_ratio: tuple[float, float], step_ratio_up: float) -> None:
         self.opt = optimizer
         self.base = [g["betas"][0] for g in optimizer.param_groups]
         self.total = max(int(total_steps), 1)

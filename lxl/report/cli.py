@@ -22,7 +22,7 @@ from pathlib import Path
 
 from lxl.eval.metric_names import AP_FORMULAS, R11, R40, TJ4D_AP, primary_region
 from lxl.harness.config import default_tracking_uri
-from lxl.harness.sweep import SweepFileError, default_output, default_report, load_sweep, preset_of, run_in
+from lxl.harness.sweep_file import SweepFileError, default_output, default_report, load_sweep, preset_of, run_in
 from lxl.io import write_text_atomic
 from lxl.report.runs import ReportError, RunIdentity, select_runs
 from lxl.report.tables import plot, records_from_runs, render_report

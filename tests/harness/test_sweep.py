@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from lxl.harness.sweep import load_sweep
 from lxl.harness.sweep import main as sweep_main
+from lxl.harness.sweep_file import load_sweep
 from lxl.track.mlflow import runs_of_experiment
 
 ROOT = Path(__file__).resolve().parents[2]

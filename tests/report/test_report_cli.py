@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from lxl.harness.sweep import load_sweep, primary_summary, report_command
+from lxl.harness.sweep import primary_summary
+from lxl.harness.sweep_file import load_sweep, report_command
 from lxl.report.cli import main as _report_main
 from lxl.report.runs import preset_signatures
 from lxl.track.mlflow import Tracker
