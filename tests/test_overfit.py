@@ -1,38 +1,23 @@
 """The whole path learns: the ``small`` preset overfits a few synthetic frames and then detects their objects."""
 
 import pytest
-import torch
 
-from lxl.api import build_model, compose
-from lxl.data.pipeline import build_dataset, build_loader, ensure_dataset, feature_stats
+from lxl.api import compose
+from lxl.data.pipeline import build_dataset, build_loader
 from lxl.harness.predict import evaluate_predictions, predict_split
+from lxl.harness.steps import fit_train_split
 
 
 @pytest.mark.slow
 def test_small_preset_overfits_a_few_frames(tmp_path):
-    torch.manual_seed(0)
     cfg = compose([
         "experiment=small", f"paths.data_dir={tmp_path}", "dataset.synth.frames=8", "dataset.synth.seed=1",
         "dataset.val_split=train", "model.bev_flip_prob=0", "model.point_flip_prob=0",
     ])
-    ensure_dataset(cfg, progress=False)
-    stats = feature_stats(cfg)
-    train = build_dataset(cfg, "train", True, stats)
-    loader = build_loader(cfg, train, batch_size=2, shuffle=True, generator=torch.Generator().manual_seed(0))
-    model = build_model(cfg).train()
-    opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=0.01)
-    first = last = None
-    step = 0
-    while step < 200:
-        for batch in loader:
-            loss = model.loss(batch)["loss"]
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-            opt.step()
-            first = first if first is not None else loss.item()
-            last = loss.item()
-            step += 1
+    # AdamW lr 2e-3, batch 2, clip 10; whole epochs until at least 200 steps (3 batches an epoch: 201)
+    model, stats, losses, _ = fit_train_split(cfg, steps=200, whole_epochs=True)
+    first, last = losses[0], losses[-1]
+    assert len(losses) >= 200
     assert last < 0.05 * first
     evalset = build_dataset(cfg, "train", False, stats)
     preds = predict_split(model, build_loader(cfg, evalset, 2, False), evalset.reader, progress=False)

@@ -1,0 +1,123 @@
+"""The benchmark's report: the protocol record and the markdown tables of a result."""
+
+from __future__ import annotations
+
+import torch
+
+from lxl.bench.common import CACHING_MALLOC_ENV, PRESETS, RADAR_POINTS_PER_FRAME
+
+
+def protocol(args, runs: dict, precisions: list[str]) -> dict:
+    """What was measured and how (written into the result and the report).
+
+    Args:
+        args: the parsed ``lxl-bench`` arguments (``preset``, ``device``, ``quick``, ``channels_last``,
+            ``allocator``).
+        runs: warm-up and timed run counts (``warmup``, ``warmup_vt``, ``fast``, ``literal``, ``model``).
+        precisions: the precisions the model was timed in.
+    """
+    return {
+        "preset": args.preset, "overrides": PRESETS[args.preset], "batch_size": 1, "cameras": 1,
+        "threads": torch.get_num_threads(), "device": args.device, "quick": args.quick,
+        "warmup_model": runs["warmup"], "warmup_lift": runs["warmup_vt"] + 1, "runs_fast": runs["fast"],
+        "runs_literal": runs["literal"],
+        "runs_model": runs["model"], "statistic": "median (min, max)", "precisions": precisions,
+        "channels_last": args.channels_last, "radar_points_per_frame": RADAR_POINTS_PER_FRAME,
+        "allocator": args.allocator,
+        "malloc_env": CACHING_MALLOC_ENV if args.allocator == "caching" else {},
+        "isolation": "every section (each plugin, LSS pooling, each model) runs in a fresh spawned process",
+        "view_transform_scope": "lift only: plugin forward with the height-compression convs replaced by an identity "
+                                "(the whole forward for a plugin without one)",
+        "model_scope": "Detector.predict end to end (incl. voxelisation, decode + NMS), eval, inference_mode",
+        "floor": "sum over modules of conv FLOPs / conv GFLOP/s + matmul FLOPs / matmul GFLOP/s (same run, precision)",
+        "peak_memory": "getrusage max-RSS growth in a fresh subprocess (CPU), torch.cuda.max_memory_allocated (CUDA)",
+    }
+
+
+def markdown(res: dict) -> str:
+    """The result as markdown tables."""
+    m, p = res["machine"], res["protocol"]
+    lines = [f"Machine: {m['cpu_model']}, {m['threads']} threads, torch {m['torch_version']}, device {m['device']}; "
+             f"measured matmul {m['matmul_gflops']} GFLOP/s, conv {m['conv_gflops']} GFLOP/s (fp32)"
+             + (f", matmul {m['matmul_gflops_bf16']} / conv {m['conv_gflops_bf16']} GFLOP/s (bf16)"
+                if "matmul_gflops_bf16" in m else "") + f"; load average {m['load_avg_start']} at start, "
+             f"{m.get('load_avg_end')} at end.", "",
+             f"Protocol: preset `{p['preset']}` ({' '.join(p['overrides'])}), batch {p['batch_size']}, "
+             f"{p['threads']} threads, warm-up lift {p['warmup_lift']} / model {p['warmup_model']}, runs fast "
+             f"{p['runs_fast']} / literal "
+             f"{p['runs_literal']} / model {p['runs_model']}, {p['statistic']}, channels_last={p['channels_last']}, "
+             f"allocator {p['allocator']}"
+             + (f" ({', '.join(f'{k}={v}' for k, v in p['malloc_env'].items())})" if p["malloc_env"] else "")
+             + f", {p['isolation']}. "
+             f"View transform = {p['view_transform_scope']}. Model = {p['model_scope']}. Floor = {p['floor']}. "
+             f"Peak memory = {p['peak_memory']}.", ""]
+    def load(r):
+        la = r.get("load_avg_1min")
+        return f"{la[0]:.2f}-{la[1]:.2f}" if la else "-"
+
+    lines += ["| view transform (lift) | fast fwd ms | literal fwd ms | speed-up | fast fwd+bwd ms | "
+              "literal fwd+bwd ms | speed-up | LUT build ms | load |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, r in res["view_transform"].items():
+        lines.append(f"| {name} | {r['fast_ms']:.1f} | {r['literal_ms']:.1f} | {r['speedup']:.1f}x | "
+                     f"{r['fast_fwd_bwd_ms']:.1f} | {r['literal_fwd_bwd_ms']:.1f} | {r['speedup_fwd_bwd']:.1f}x | "
+                     f"{r['lut_build_ms']:.0f} | {load(r)} |")
+    if "ratios" in res:
+        r = {k.replace("crn_occupancy_over_lxl_occupancy_", ""): v for k, v in res["ratios"].items()}
+        lines += ["", f"crn_occupancy / lxl_occupancy lift time: fast {r['fast_ms']:.2f}x, literal "
+                  f"{r['literal_ms']:.2f}x, fast fwd+bwd {r['fast_fwd_bwd_ms']:.2f}x."]
+    lp = res["lss_pooling"]
+    lines += ["", f"LSS pooling (lss_splat, forward): ranks + embedding_bag {lp['fast_ms']:.1f} ms vs "
+              f"materialise-then-scatter {lp['literal_ms']:.1f} ms: **{lp['speedup']:.1f}x** (load {load(lp)}).", ""]
+    for key, title in (("lxl", "LXL (lxl_occupancy)"), ("lxl_r", "LXL-R (radar only)")):
+        mod = res["model"].get(key)
+        if not mod:
+            continue
+        for prec in p["precisions"]:
+            r = mod.get(prec)
+            if r is None:
+                continue
+            lines += [f"**{title}, {prec}**: {r['latency_ms']:.0f} ms ({r['min_ms']:.0f}-{r['max_ms']:.0f}), "
+                      f"{r['fps']:.2f} FPS, {r['gflops']:.1f} GFLOP, {r['achieved_gflops']:.0f} GFLOP/s achieved, "
+                      f"floor {r['floor_ms']:.0f} ms, latency / floor = **{r['floor_ratio']:.2f}**, "
+                      f"peak memory {mod['peak_mem_mb']:.0f} MB (all precisions), load {load(mod)}", "",
+                      "| module | ms | share | GFLOP | GFLOP/s | floor ms |", "|---|---:|---:|---:|---:|---:|"]
+            for name, row in r["modules"].items():
+                share = 100 * row["ms"] / r["latency_ms"] if r["latency_ms"] else 0
+                lines.append(f"| {name} | {row['ms']:.1f} | {share:.1f}% | {row['gflop']:.2f} | "
+                             f"{row['achieved_gflops']:.0f} | {row['floor_ms']:.1f} |")
+            lines.append("")
+    ap = res.get("precision_check")
+    if ap:
+        lines += precision_markdown(ap)
+    t = res["targets"]
+    lines += ["| target | measured | met |", "|---|---:|:---:|"]
+    for name, r in t.items():
+        lines.append(f"| {name} | {r['value']:.2f} (need {r['need']}) | {'yes' if r['met'] else 'no'} |")
+    return "\n".join(lines) + "\n"
+
+
+def precision_markdown(ap: dict) -> list[str]:
+    """The precision check as markdown: what was compared, the AP table, the detections and each check."""
+    low, gt = ap["compared"], ap["num_valid_gt"]
+    lines = [f"Precision check (`{ap['preset']}` preset trained {ap['steps']} fp32 steps on the {ap['frames']} "
+             f"frames of a synthetic set, evaluated on them with the official "
+             f"{ {'vod': 'View-of-Delft', 'tj4d': 'TJ4DRadSet'}.get(ap['protocol'], ap['protocol'])} AP, same weights, "
+             f"fp32 vs {low} autocast" + (", LOW-PRECISION PATH PERTURBED" if ap.get("perturbed") else "") + "); "
+             "valid GT per class: " + "; ".join(f"{r} " + ", ".join(f"{c} {n}" for c, n in gt[r].items())
+                                                for r in gt) + f". Compared regions (every class >= "
+             f"{ap['tolerance']['min_gt_per_class']} GT): {', '.join(ap['compared_regions']) or 'none'}.", "",
+             f"| region | metric | fp32 | {low} | diff |", "|---|---|---:|---:|---:|"]
+    for r in ap["fp32"]:
+        for k in ap["fp32"][r]:
+            a, b = ap["fp32"][r][k], ap[low][r][k]
+            lines.append(f"| {r} | {k} | {a:.2f} | {b:.2f} | {b - a:+.2f} |")
+    d = ap["detections"]
+    lines += ["", f"Detections with score >= {d['score_min']}: fp32 {d['count_fp32']}, {low} {d['count_low']}; "
+              f"{100 * d['matched_share']:.1f}% of the fp32 ones have a {low} detection within "
+              f"{ap['tolerance']['match_radius_m']} m, mean |score difference| {d['mean_abs_score_diff']:.4f}, "
+              f"mean centre shift {d['mean_centre_shift_m']:.3f} m.", "",
+              "| precision check | measured | need | met |", "|---|---:|---:|:---:|"]
+    for name, c in ap["checks"].items():
+        lines.append(f"| {name} | {c['value']:.4g} | {c['need']} | {'yes' if c['met'] else 'no'} |")
+    lines += ["", f"Precision check: **{'passed' if ap['passed'] else 'FAILED'}**.", ""]
+    return lines

@@ -1,0 +1,66 @@
+"""``lxl.bench.model``: the whole models of the smoke run, the hook-based module breakdown and its rows."""
+
+import math
+
+import pytest
+import torch
+
+from lxl.bench.model import MODULE_ROWS, StageRecorder, module_rows
+
+MODEL_KEYS = {"latency_ms", "fps", "gflops", "floor_ms", "floor_ratio", "modules"}
+
+
+@pytest.mark.parametrize("key", ["lxl", "lxl_r"])
+def test_model_sections(smoke_bench, key):
+    res, _, _ = smoke_bench
+    mod = res["model"][key]
+    assert "peak_mem_mb" in mod and mod["peak_mem_mb"] >= 0
+    fp32 = mod["fp32"]
+    assert MODEL_KEYS <= set(fp32)
+    assert fp32["latency_ms"] > 0 and math.isclose(fp32["fps"], 1e3 / fp32["latency_ms"], rel_tol=1e-2)
+    assert fp32["gflops"] > 0 and fp32["floor_ms"] > 0
+    assert math.isclose(fp32["floor_ratio"], fp32["latency_ms"] / fp32["floor_ms"], rel_tol=1e-2)
+    rows = fp32["modules"]
+    expected = {"voxelisation", "radar branch", "head", "decode+NMS"}
+    if key == "lxl":
+        expected |= {"occupancy net", "image backbone+neck", "depth net", "view transform", "height compression",
+                     "fusion"}
+    assert set(rows) == expected
+    assert all(r["ms"] >= 0 for r in rows.values())
+    # the rows partition the end-to-end time of the median run (within its spread) and the FLOPs
+    assert abs(sum(r["ms"] for r in rows.values()) - fp32["latency_ms"]) <= fp32["max_ms"] - fp32["min_ms"] + 1.0
+    assert math.isclose(sum(r["gflop"] for r in rows.values()), fp32["gflops"], rel_tol=2e-2, abs_tol=2e-3)
+    assert rows["head"]["gflop"] > 0 and rows["radar branch"]["gflop"] > 0
+    # each row's floor is its FLOPs over the machine's measured throughput (conv or matmul): between the two
+    m = res["machine"]
+    fast, slow = max(m["conv_gflops"], m["matmul_gflops"]), min(m["conv_gflops"], m["matmul_gflops"])
+    for name, r in rows.items():
+        lo, hi = r["gflop"] * 1e3 / fast, r["gflop"] * 1e3 / slow
+        assert lo * (1 - 2e-2) - 0.01 <= r["floor_ms"] <= hi * (1 + 2e-2) + 0.01, (name, r, lo, hi)
+    assert math.isclose(sum(r["floor_ms"] for r in rows.values()), fp32["floor_ms"], rel_tol=1e-2, abs_tol=0.05)
+
+
+def test_module_rows_add_up_to_the_total():
+    parts = {"radar": {"ms": 10.0, "conv": 100, "mm": 5}, "pillars": {"ms": 4.0, "conv": 0, "mm": 5},
+             "pfn": {"ms": 2.0, "conv": 0, "mm": 5}, "scatter": {"ms": 1.0, "conv": 0, "mm": 0},
+             "camera": {"ms": 50.0, "conv": 900, "mm": 0}, "depth_head": {"ms": 5.0, "conv": 50, "mm": 0},
+             "view_transform": {"ms": 20.0, "conv": 300, "mm": 0}, "compress": {"ms": 15.0, "conv": 300, "mm": 0},
+             "fusion": {"ms": 8.0, "conv": 80, "mm": 0}, "head": {"ms": 6.0, "conv": 60, "mm": 0}}
+    rows = module_rows(parts, total_ms=80.0, total_flops=(1140, 5))
+    assert set(rows) == set(MODULE_ROWS)
+    assert math.isclose(sum(r["ms"] for r in rows.values()), 80.0)
+    assert sum(r["conv"] for r in rows.values()) == 1140 and sum(r["mm"] for r in rows.values()) == 5
+    assert rows["voxelisation"]["ms"] == 1.0 and rows["radar branch"]["ms"] == 9.0
+    assert rows["image backbone+neck"]["ms"] == 25.0 and rows["view transform"]["ms"] == 5.0
+    assert rows["decode+NMS"]["ms"] == 6.0
+
+
+def test_stage_recorder_uses_hooks_only():
+    lin = torch.nn.Sequential(torch.nn.Linear(4, 4), torch.nn.ReLU())
+    rec = StageRecorder({"all": lin, "linear": lin[0]}, torch.device("cpu"))
+    lin(torch.randn(2, 4))
+    assert set(rec.times) == {"all", "linear"} and rec.times["all"] >= rec.times["linear"] >= 0
+    rec.remove()
+    rec.reset()
+    lin(torch.randn(2, 4))
+    assert rec.times == {}
