@@ -2,6 +2,7 @@
 # resolved config it stores); this file only adds what to evaluate and where to write.
 defaults:
   - train
+  - eval_schema
   - _self_
 
 checkpoint: ???        # path to a checkpoint (e.g. outputs/<run>/checkpoints/best.pt)

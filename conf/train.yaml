@@ -1,5 +1,7 @@
 # lxl-train / lxl.api.compose entry config. Config groups mirror the code folders; experiment/ holds deltas.
+# train_schema (lxl/harness/schema.py) types every key: a misspelt or unknown key fails when the config is composed.
 defaults:
+  - train_schema
   - grid: vod
   - dataset: vod_synth
   - model: lxl
@@ -11,9 +13,10 @@ defaults:
   - optim: adamw_step
   - trainer: default
   - tracking: mlflow
+  - schedule: null     # a training schedule over trainer/optim (schedule/cpu.yaml: the small presets' CPU schedule)
   - experiment: null
   - optional dataset_preset: ${dataset}_${experiment}
-  - optional local: default
+  - optional local: default   # conf/local/default.yaml: machine-local settings (# @package _global_)
   - _self_
 
 seed: 0

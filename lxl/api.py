@@ -16,8 +16,8 @@ from hydra import compose as hydra_compose
 from hydra import initialize_config_dir
 from omegaconf import DictConfig
 
-import lxl.harness.config  # noqa: F401  (registers the OmegaConf resolvers used by conf/)
 from lxl.build import build_grid, build_model
+from lxl.harness.config import check_option_config  # (importing it registers the resolvers and the schema)
 
 __all__ = ["build_grid", "build_model", "compose", "config_dir"]
 
@@ -36,6 +36,14 @@ def compose(overrides: list[str] | None = None, config_name: str = "train") -> D
 
     The config folders of installed plugin packages (``lxl.configs`` entry points) are on the search path too,
     after ``conf/``, added by lxl's Hydra search-path plugin (``hydra_plugins/lxl_searchpath``).
+
+    Raises:
+        hydra.errors.ConfigCompositionException: a key the schema (``lxl.harness.schema``) does not know, or a value
+            of the wrong type, in a config file or an override.
+        lxl.errors.ConfigError: a ``view_transform`` / ``fusion`` / ``optim`` key the chosen class does not take
+            (:func:`lxl.harness.config.check_option_config`).
     """
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        return hydra_compose(config_name=config_name, overrides=list(overrides or []))
+        cfg = hydra_compose(config_name=config_name, overrides=list(overrides or []))
+    check_option_config(cfg)
+    return cfg

@@ -30,16 +30,8 @@ def _plain(node) -> dict:
 
 
 def build_radar(cfg: DictConfig, grid: Grid) -> RadarBranch:
-    r = cfg.radar
-    return RadarBranch(
-        in_features=len(cfg.dataset.features),
-        grid=grid,
-        pillar={"max_points_per_pillar": int(r.max_points_per_pillar), "max_pillars": tuple(r.max_pillars),
-                "feat_channels": tuple(r.pfn_channels)},
-        second={"out_channels": tuple(r.second_channels), "layer_nums": tuple(r.second_layers),
-                "layer_strides": tuple(r.second_strides)},
-        fpn={"out_channels": tuple(r.fpn_channels), "upsample_strides": tuple(r.fpn_strides)},
-    )
+    """``radar.pillar`` / ``radar.second`` / ``radar.fpn`` are :class:`RadarBranch`'s arguments, passed as they are."""
+    return RadarBranch(in_features=len(cfg.dataset.features), grid=grid, **_plain(cfg.radar))
 
 
 def build_head(cfg: DictConfig, grid: Grid, in_channels: int) -> CenterHead:

@@ -9,16 +9,9 @@ presets:
     experiment: lxl_vod
     overrides: []
   small:                      # CPU: the README's main job (fits ~25 min on 2 cores with 6 plugins x 1 seed)
-    experiment: small
+    experiment: small         # model sizes and the CPU schedule (conf/schedule/cpu.yaml)
     overrides:
-      - trainer.epochs=4
-      - trainer.batch_size=2
-      - trainer.num_workers=0
-      - trainer.val_every=0
       - trainer.checkpoint_every=50
-      - trainer.progress=false
-      - optim.optimizer.lr=2e-3
-      - optim.scheduler.milestones=[3]
   smoke:                      # tests
     experiment: smoke
     overrides:

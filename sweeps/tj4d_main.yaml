@@ -10,39 +10,19 @@ presets:
     experiment: lxl_tj4d
     overrides: []
   small:
-    experiment: lxl_tj4d
-    overrides:
-      - dataset.image_scale=0.375
-      - grid.pillar_size=[0.32,0.32]
-      - radar.max_pillars=[4000,8000]
-      - radar.pfn_channels=[32]
-      - radar.second_channels=[32,64,128]
-      - radar.second_layers=[2,3,3]
-      - radar.fpn_channels=[32,32,32]
-      - image.widen_factor=0.125
-      - image.neck_channels=32
-      - image.channels=32
-      - fusion.out_channels=64
-      - head.share_conv_channel=32
-      - head.head_conv=32
-      - trainer.epochs=4
-      - trainer.batch_size=2
-      - trainer.num_workers=0
-      - trainer.val_every=0
-      - trainer.progress=false
-      - optim.optimizer.lr=2e-3
-      - optim.scheduler.milestones=[3]
+    experiment: small_tj4d    # model sizes and the CPU schedule (conf/schedule/cpu.yaml)
+    overrides: []
   smoke:
     experiment: lxl_tj4d
     overrides:
       - dataset.synth.frames=12
       - dataset.image_scale=0.1875
       - grid.pillar_size=[0.32,0.32]   # 216 x 248 pillars: a multiple of the backbone's stride 8
-      - radar.max_pillars=[1500,3000]
-      - radar.pfn_channels=[16]
-      - radar.second_channels=[16,32,32]
-      - radar.second_layers=[1,1,1]
-      - radar.fpn_channels=[16,16,16]
+      - radar.pillar.max_pillars=[1500,3000]
+      - radar.pillar.feat_channels=[16]
+      - radar.second.out_channels=[16,32,32]
+      - radar.second.layer_nums=[1,1,1]
+      - radar.fpn.out_channels=[16,16,16]
       - image.widen_factor=0.125
       - image.neck_channels=16
       - image.channels=16

@@ -9,15 +9,8 @@ presets:
     experiment: lxl_vod
     overrides: []
   small:
-    experiment: small
-    overrides:
-      - trainer.epochs=4
-      - trainer.batch_size=2
-      - trainer.num_workers=0
-      - trainer.val_every=0
-      - trainer.progress=false
-      - optim.optimizer.lr=2e-3
-      - optim.scheduler.milestones=[3]
+    experiment: small         # model sizes and the CPU schedule (conf/schedule/cpu.yaml)
+    overrides: []
   smoke:
     experiment: smoke
     overrides: [trainer.epochs=1, trainer.max_steps=2, trainer.visualise_frames=0]

@@ -1,18 +1,23 @@
 # @package _global_
 # CPU preset: the VoD synthetic data shrunk to 484x304 at load time, 0.32 m pillars (160x160 -> 80x80 BEV of 0.64 m), narrow
-# channels and fewer pillars. Same code paths as the paper preset; combines with view_transform=<name>.
+# channels and fewer pillars, trained on the CPU schedule (conf/schedule/cpu.yaml). Same code paths as the paper
+# preset; combines with view_transform=<name>.
 defaults:
   - override /grid: vod
+  - override /schedule: cpu
 dataset:
   image_scale: 0.25            # 1936x1216 -> 484x304
 grid:
   pillar_size: [0.32, 0.32]
 radar:
-  max_pillars: [4000, 8000]
-  pfn_channels: [32]
-  second_channels: [32, 64, 128]
-  second_layers: [2, 3, 3]
-  fpn_channels: [32, 32, 32]
+  pillar:
+    max_pillars: [4000, 8000]
+    feat_channels: [32]
+  second:
+    out_channels: [32, 64, 128]
+    layer_nums: [2, 3, 3]
+  fpn:
+    out_channels: [32, 32, 32]
 image:
   widen_factor: 0.125
   neck_channels: 32

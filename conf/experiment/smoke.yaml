@@ -9,12 +9,15 @@ grid:
   z_bins: 5
   depth_bins: 30
 radar:
-  max_points_per_pillar: 8
-  max_pillars: [1500, 3000]
-  pfn_channels: [16]
-  second_channels: [16, 32, 32]
-  second_layers: [1, 1, 1]
-  fpn_channels: [16, 16, 16]
+  pillar:
+    max_points_per_pillar: 8
+    max_pillars: [1500, 3000]
+    feat_channels: [16]
+  second:
+    out_channels: [16, 32, 32]
+    layer_nums: [1, 1, 1]
+  fpn:
+    out_channels: [16, 16, 16]
 image:
   deepen_factor: 0.33
   widen_factor: 0.125

@@ -1,4 +1,7 @@
 # CenterPoint with one task per class (LXL's CenterHeadV2 settings).
+defaults:
+  - head_schema
+  - _self_
 share_conv_channel: 64
 head_conv: 64
 num_heatmap_convs: 2

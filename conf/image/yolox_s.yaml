@@ -1,4 +1,7 @@
 # CSPDarknet + YOLOX-PAFPN (YOLOX-S widths/depths) and LXL's shared 1x1 projection to C_I.
+defaults:
+  - image_schema
+  - _self_
 deepen_factor: 0.33
 widen_factor: 0.5
 neck_channels: 128

@@ -1,4 +1,7 @@
 # LXL: radar + camera.
+defaults:
+  - model_schema
+  - _self_
 name: lxl
 modalities: [radar, camera]
 bev_flip_prob: 0.5     # LXL's bev_augmentation_rate: independent flip of both BEV maps and the GT

@@ -1,4 +1,7 @@
 # LXL-R: the radar branch and the head alone (no image branch, occupancy net or fusion).
+defaults:
+  - model_schema
+  - _self_
 name: lxl_r
 modalities: [radar]
 bev_flip_prob: 0.5

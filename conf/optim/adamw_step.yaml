@@ -1,5 +1,8 @@
 # AdamW lr 1e-3, weight decay 0.01, step decay x0.1 at epochs 35 and 45 (LXL's schedule). The authors' config
 # also cycles AdamW's beta1 (mmcv cyclic momentum: 0.9 -> 0.805 over the first 40 % of the iterations and back).
+defaults:
+  - optim_schema
+  - _self_
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true

@@ -1,4 +1,7 @@
 # MLflow with an explicit sqlite store and artifact location under the command's output folder.
+defaults:
+  - tracking_schema
+  - _self_
 enabled: true
 # One store for every command by default (single runs, sweeps, lxl-eval), so that they compare in one MLflow UI:
 # $LXL_TRACKING_URI if set (e.g. http://127.0.0.1:5000 of a running `mlflow server`), else <paths.root>/mlflow.db.

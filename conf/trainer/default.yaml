@@ -1,4 +1,7 @@
 # The paper's schedule (LXL_vod.py): 80 epochs, batch 6, gradient clipping 10, validation every epoch.
+defaults:
+  - trainer_schema
+  - _self_
 epochs: 80
 batch_size: 6
 eval_batch_size: 2

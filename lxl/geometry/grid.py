@@ -20,7 +20,8 @@ import torch
 
 @dataclass(frozen=True)
 class Grid:
-    """Point-cloud range and resolutions.
+    """Point-cloud range and resolutions. Every field is required: the values live in ``conf/grid/*.yaml``
+    (``lxl.build.build_grid`` makes the grid of a composed config).
 
     Attributes:
         pcr: ``(x_min, y_min, z_min, x_max, y_max, z_max)`` metres, radar frame.
@@ -32,11 +33,11 @@ class Grid:
     """
 
     pcr: tuple[float, float, float, float, float, float]
-    pillar_size: tuple[float, float] = (0.16, 0.16)
-    bev_stride: int = 2
-    z_bins: int = 5
-    depth_bins: int = 60
-    max_depth: float = 60.0
+    pillar_size: tuple[float, float]
+    bev_stride: int
+    z_bins: int
+    depth_bins: int
+    max_depth: float
 
     def __post_init__(self) -> None:
         x0, y0, z0, x1, y1, z1 = self.pcr

@@ -1,8 +1,10 @@
-"""OmegaConf resolvers and config helpers shared by the apps (imported before any composition)."""
+"""OmegaConf resolvers, the config schema's registration and config helpers shared by the apps (imported before any
+composition)."""
 
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import math
 import os
@@ -12,6 +14,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from lxl.errors import ConfigError  # noqa: F401  (re-exported: the harness raises it)
+from lxl.harness import schema
 
 # Keys that do not change what a run computes: excluded from the config hash used to skip finished runs.
 NON_SEMANTIC_KEYS = ("paths", "hydra", "resume", "tracking", "run_name")
@@ -75,6 +78,7 @@ def flatten(d: dict, prefix: str = "") -> dict[str, object]:
 
 
 register_resolvers()
+schema.register()
 
 
 def resume_mismatch(checkpoint: str | Path, stored_hash, current_hash: str) -> ConfigError:
@@ -96,8 +100,77 @@ def _int(key: str, v, lo: int) -> None:
         raise ConfigError(key, f"an integer >= {lo}", v)
 
 
+# Hydra's own keys of a ``_target_`` node (not arguments of the target)
+_HYDRA_KEYS = ("_target_", "_partial_", "_recursive_", "_convert_", "_args_")
+
+
+def _check_arguments(prefix: str, fn, keys: list[str], wired: tuple[str, ...], what: str) -> None:
+    """The keys of a config node against the arguments of ``fn`` (a class or a function), less those the caller
+    wires; a key it does not take, or an argument without a default and without a key, is a :class:`ConfigError`."""
+    target = fn.__init__ if inspect.isclass(fn) else fn
+    params = [q for q in inspect.signature(target).parameters.values() if q.name not in ("self", *wired)]
+    named = [q for q in params if q.kind in (q.POSITIONAL_OR_KEYWORD, q.KEYWORD_ONLY)]
+    accepted = [q.name for q in named]
+    if not any(q.kind is q.VAR_KEYWORD for q in params):
+        for key in keys:
+            if key not in accepted:
+                raise ConfigError(f"{prefix}.{key}", f"an argument of {what}: {', '.join(accepted)}", got=key)
+    for q in named:
+        if q.default is q.empty and q.name not in keys:
+            raise ConfigError(f"{prefix}.{q.name}", f"a value ({what} needs it)", got="nothing")
+
+
+def check_schema(cfg: DictConfig) -> None:
+    """The composed config against its schema (``lxl.harness.schema``): Hydra checks every config file and plain
+    override while composing, this also catches a key added with ``+key=value`` (which Hydra lets past the schema)
+    and a config that did not come from ``conf/`` (a checkpoint's). Raises :class:`ConfigError` naming the key."""
+    from omegaconf.errors import OmegaConfBaseException
+
+    c = OmegaConf.to_container(cfg, resolve=False)
+    c.pop("hydra", None)
+    node = schema.EvalConfig if "checkpoint" in c else schema.TrainConfig
+    try:
+        OmegaConf.merge(OmegaConf.structured(node), c)
+    except OmegaConfBaseException as e:
+        raise ConfigError(e.full_key or "<root>", "a key of the config schema (lxl/harness/schema.py) with a value of "
+                          "its type", got=str(e).splitlines()[0]) from None
+
+
+def check_option_config(cfg: DictConfig) -> None:
+    """The composed config against its schema (:func:`check_schema`), then the groups whose keys depend on the
+    option against the chosen class's constructor (the schema leaves them open): ``view_transform`` (its plugin),
+    ``fusion`` (its fuser) and the ``_target_`` nodes ``optim.optimizer`` / ``optim.scheduler``. Raises
+    :class:`ConfigError` naming the key.
+
+    Run by ``lxl.api.compose`` and :func:`check_run_config`, so a misspelt key fails before anything is built."""
+    from hydra.utils import get_object
+
+    from lxl.fusion import FUSERS
+    from lxl.view_transform.base import check_view_transform_config
+
+    check_schema(cfg)
+    check_view_transform_config(cfg.view_transform)
+    keys = [str(k) for k in cfg.fusion.keys()]
+    name = cfg.fusion.get("name")
+    if name not in FUSERS:
+        raise ConfigError("fusion.name", f"one of {', '.join(FUSERS.names())}",
+                          got=name if "name" in keys else "nothing")
+    _check_arguments("fusion", FUSERS.get(name), [k for k in keys if k != "name"],
+                     ("image_channels", "radar_channels"), f"fusion {name!r}")
+    for key, wired in (("optimizer", ("params",)), ("scheduler", ("optimizer",))):
+        node = cfg.optim[key]
+        target = node.get("_target_")
+        try:
+            fn = get_object(str(target))
+        except Exception:  # noqa: BLE001  (any import failure: the key names what to fix)
+            raise ConfigError(f"optim.{key}._target_", "an importable callable, e.g. torch.optim.AdamW",
+                              got=target) from None
+        _check_arguments(f"optim.{key}", fn, [str(k) for k in node.keys() if k not in _HYDRA_KEYS], wired, target)
+
+
 def check_run_config(cfg: DictConfig) -> None:
     """Check what a run needs before it touches anything (data, folders, MLflow); raises :class:`ConfigError`."""
+    check_option_config(cfg)
     tc = cfg.trainer
     for k, lo in _TRAINER_INTS.items():
         _int(f"trainer.{k}", tc[k], lo)
@@ -129,7 +202,7 @@ def check_run_config(cfg: DictConfig) -> None:
     if cfg.dataset.get("synth") is None and not Path(str(root)).is_dir():
         raise ConfigError("dataset.root", f"the folder of a real {cfg.dataset.kind} dataset (no such folder)",
                           str(root))
-    strides = [int(v) for v in cfg.radar.get("second_strides", [])]
+    strides = [int(v) for v in cfg.radar.second.layer_strides]
     total = math.prod(strides) if strides else 1
     pcr, ps = list(cfg.grid.pcr), list(cfg.grid.pillar_size)
     n = [int(round((pcr[3] - pcr[0]) / ps[0])), int(round((pcr[4] - pcr[1]) / ps[1]))]

@@ -1,11 +1,14 @@
 """The BEV/voxel axis definition."""
 
+from dataclasses import replace
+
 import pytest
 import torch
 
+from lxl.api import build_grid, compose
 from lxl.geometry.grid import Grid
 
-VOD = Grid(pcr=(0.0, -25.6, -3.0, 51.2, 25.6, 2.0))
+VOD = build_grid(compose(["grid=vod"]))  # conf/grid/vod.yaml
 
 
 def test_vod_grid_sizes():
@@ -36,4 +39,10 @@ def test_depth_bins_are_centred():
 
 def test_bad_range_is_rejected():
     with pytest.raises(ValueError, match="max > min"):
-        Grid(pcr=(10.0, 0.0, 0.0, 0.0, 1.0, 1.0))
+        replace(VOD, pcr=(10.0, 0.0, 0.0, 0.0, 1.0, 1.0))
+
+
+def test_every_field_is_required():
+    """No code default shadows conf/grid/*.yaml."""
+    with pytest.raises(TypeError, match="missing"):
+        Grid(pcr=VOD.pcr)

@@ -1,16 +1,19 @@
 """Shared inputs for the radar-branch tests: grids and random padded radar batches."""
 
+from dataclasses import replace
+
 import pytest
 import torch
 
+from lxl.api import build_grid, compose
 from lxl.geometry.grid import Grid
 
-#: The LXL / VoD grid: 320 x 320 pillars of 0.16 m, BEV 160 x 160.
-VOD = Grid(pcr=(0.0, -25.6, -3.0, 51.2, 25.6, 2.0))
-#: A small grid for fast tests: 20 x 20 pillars over 3.2 m x 3.2 m, BEV 10 x 10.
-TINY = Grid(pcr=(0.0, -1.6, -1.0, 3.2, 1.6, 1.0))
+#: The LXL / VoD grid (conf/grid/vod.yaml): 320 x 320 pillars of 0.16 m, BEV 160 x 160.
+VOD = build_grid(compose(["grid=vod"]))
+#: A small grid for fast tests (VoD's resolutions): 20 x 20 pillars over 3.2 m x 3.2 m, BEV 10 x 10.
+TINY = replace(VOD, pcr=(0.0, -1.6, -1.0, 3.2, 1.6, 1.0))
 #: A mid-size grid for backbone tests: 80 x 80 pillars, BEV 40 x 40.
-SMALL = Grid(pcr=(0.0, -6.4, -3.0, 12.8, 6.4, 2.0))
+SMALL = replace(VOD, pcr=(0.0, -6.4, -3.0, 12.8, 6.4, 2.0))
 
 
 def _random_batch(grid: Grid, counts: list[int], features: int = 7, margin: float = 0.1,
