@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from lxl.data.torch_data import VOD_IMAGE_MEAN, VOD_IMAGE_STD, normalize_images
+from lxl.data.torch_data import normalize_images
 from lxl.geometry import wrap_angle
 from lxl.types import Batch, Detections
 from lxl.view_transform.base import ViewTransform, ViewTransformInput
@@ -43,7 +43,8 @@ class CameraBranch(nn.Module):
         depth_head: list of levels -> (probabilities, logits) lists of (B*N, D, h_l, w_l); only if the view
             transform needs depth.
         view_transform: the plugin.
-        image_mean, image_std: normalisation of the uint8 BGR input (paper: the training-set statistics).
+        image_mean, image_std: normalisation of the uint8 BGR input (``dataset.image_mean`` / ``image_std``; paper:
+            the training-set statistics).
     """
 
     def __init__(
@@ -51,8 +52,9 @@ class CameraBranch(nn.Module):
         encoder: nn.Module,
         view_transform: ViewTransform,
         depth_head: nn.Module | None = None,
-        image_mean: tuple[float, float, float] = VOD_IMAGE_MEAN,
-        image_std: tuple[float, float, float] = VOD_IMAGE_STD,
+        *,
+        image_mean: tuple[float, float, float],
+        image_std: tuple[float, float, float],
     ) -> None:
         super().__init__()
         self.encoder = encoder

@@ -15,10 +15,6 @@ from torch.utils.data import Dataset
 
 from lxl.types import Batch, Sample
 
-# VoD-train image statistics used by LXL (BGR order, 0-255; the paper's "Training Details").
-VOD_IMAGE_MEAN = (147.666, 135.721, 106.998)
-VOD_IMAGE_STD = (71.947, 71.020, 66.431)
-
 
 class FrameDataset(Dataset):
     """Samples of a reader passed through ``transform(sample, rng)``."""
@@ -114,14 +110,15 @@ class Collate:
 def normalize_images(
     images: torch.Tensor,
     image_sizes: torch.Tensor,
-    mean: tuple[float, float, float] = VOD_IMAGE_MEAN,
-    std: tuple[float, float, float] = VOD_IMAGE_STD,
+    mean: tuple[float, float, float],
+    std: tuple[float, float, float],
 ) -> torch.Tensor:
     """uint8 padded images -> float model input, as mmdet's ``Normalize`` then ``Pad`` (pad value 0).
 
     Args:
         images: (B, N, 3, H, W) uint8, valid pixels in the top-left ``image_sizes`` corner.
         image_sizes: (B, 2) ``(W, H)`` of each frame's image.
+        mean, std: per-channel BGR statistics (``dataset.image_mean`` / ``dataset.image_std``).
     Returns:
         (B, N, 3, H, W) float32 ``(img - mean) / std`` inside each image and 0 in the padding.
     """
