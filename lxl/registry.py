@@ -18,8 +18,10 @@ plugin (``hydra_plugins/lxl_searchpath``) appends every such folder to the searc
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
-from collections.abc import Callable
+import pkgutil
+from collections.abc import Callable, Iterable
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Generic, TypeVar
@@ -117,6 +119,22 @@ class Registry(Generic[T]):
     def build(self, name: str, /, **kwargs) -> T:
         """Instantiate the class registered as ``name`` with ``kwargs``."""
         return self.get(name)(**kwargs)
+
+
+def import_modules(package: str, path: Iterable[str]) -> list[str]:
+    """Import every module of a package (``import_modules(__name__, __path__)`` in its ``__init__``).
+
+    How built-in plugins are found without a hand-kept list: each module of the plugin package that defines a plugin
+    registers it on import. Modules whose name starts with ``_`` are skipped. Only lxl's own packages are scanned;
+    third-party plugins come through entry points, imported lazily.
+
+    Returns:
+        The imported module names (sorted).
+    """
+    names = sorted(m.name for m in pkgutil.iter_modules(list(path)) if not m.name.startswith("_"))
+    for name in names:
+        importlib.import_module(f"{package}.{name}")
+    return names
 
 
 def config_folder(ref: str) -> str:

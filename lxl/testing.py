@@ -4,6 +4,9 @@
   point-cloud range, an image of the configured size, the dataset's real calibration scaled to it, and GT
   boxes of the configured classes inside the camera view.
 * :func:`check_view_transform` — the view-transform plugin contract, callable from any plugin's own tests.
+* :func:`plugin_config` / :func:`plugin_from_yaml` — a built-in plugin's ``conf/view_transform/<name>.yaml`` node,
+  and the plugin built from it (through :func:`~lxl.view_transform.build_view_transform`) with overrides.
+* :func:`hand_rig` — the hand-made calibration rig whose projections are computable by hand.
 """
 
 from __future__ import annotations
@@ -13,12 +16,87 @@ import dataclasses
 
 import numpy as np
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from lxl.data.synthetic import BICYCLE, CLASSES, SynthConfig
 from lxl.data.torch_data import Collate
 from lxl.geometry import project_to_image
+from lxl.geometry.grid import Grid
 from lxl.types import Batch, Sample
+
+
+@dataclasses.dataclass(frozen=True)
+class HandRig:
+    """A calibration whose projections are computable by hand (:func:`hand_rig`).
+
+    The camera sits 1 m above the radar looking along +x: ``x_cam = -y``, ``y_cam = 1 - z``, ``z_cam = x``;
+    f = 200 px, principal point (128, 64) in a 256 x 128 image. So ``u = 128 + 200 * (-y) / x``,
+    ``v = 64 + 200 * (1 - z) / x``, ``d = x``.
+
+    Attributes:
+        cam_T_radar: (4, 4) float32 radar -> camera.
+        K: (4, 4) float32 intrinsics.
+        img_T_radar: (B=1, N=1, 4, 4) ``K @ cam_T_radar``.
+        image_hw: (H, W) = (128, 256).
+        grid: 32 x 16 BEV of 0.8 m over x in [0, 25.6), y in [-6.4, 6.4), 4 height bins of 1 m over z in [-2, 2),
+            ``depth_bins`` depth bins over [0, 30 m).
+    """
+
+    cam_T_radar: torch.Tensor
+    K: torch.Tensor
+    img_T_radar: torch.Tensor
+    image_hw: tuple[int, int]
+    grid: Grid
+
+
+def hand_rig(depth_bins: int = 30) -> HandRig:
+    """The hand-made calibration rig of the view-transform and geometry tests (:class:`HandRig`)."""
+    cam_T_radar = torch.tensor([[0.0, -1, 0, 0], [0, 0, -1, 1.0], [1, 0, 0, 0], [0, 0, 0, 1]])
+    k = torch.tensor([[200.0, 0, 128, 0], [0, 200, 64, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    grid = Grid(pcr=(0.0, -6.4, -2.0, 25.6, 6.4, 2.0), pillar_size=(0.4, 0.4), bev_stride=2, z_bins=4,
+                depth_bins=depth_bins, max_depth=30.0)
+    return HandRig(cam_T_radar=cam_T_radar, K=k, img_T_radar=(k @ cam_T_radar)[None, None], image_hw=(128, 256),
+                   grid=grid)
+
+
+def plugin_config(name: str, cfg: DictConfig | None = None, **overrides) -> dict:
+    """The resolved ``view_transform`` node of ``conf/view_transform/<name>.yaml`` (with ``name``), overrides applied.
+
+    Interpolations (e.g. ``point_features: ${dataset.features}``) resolve against ``cfg`` (a composed config);
+    without one, such a key must be among the overrides.
+    """
+    from lxl.api import config_dir
+    from lxl.errors import ConfigError
+
+    path = config_dir() / "view_transform" / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError("view_transform.name", "a built-in plugin with a conf/view_transform/<name>.yaml",
+                          got=name, hint=f"{path} does not exist")
+    root = OmegaConf.create() if cfg is None else copy.deepcopy(cfg)
+    OmegaConf.set_struct(root, False)
+    root.view_transform = OmegaConf.load(path)  # the YAML, not cfg's own view_transform node
+    for key, value in overrides.items():
+        OmegaConf.update(root, f"view_transform.{key}", value, merge=False)
+    try:
+        return OmegaConf.to_container(root.view_transform, resolve=True)
+    except Exception as e:  # an interpolation without a cfg to resolve it
+        raise ConfigError(f"view_transform ({path.name})", "resolvable values: pass cfg= or override the key",
+                          hint=str(e).splitlines()[0]) from e
+
+
+def plugin_from_yaml(name: str, grid: Grid, in_channels: int, strides, cfg: DictConfig | None = None, **overrides):
+    """The plugin ``name`` built from its YAML (:func:`plugin_config`) by ``build_view_transform``.
+
+    Args:
+        name: a built-in plugin.
+        grid, in_channels, strides: the wiring.
+        cfg: a composed config the YAML's interpolations resolve against.
+        **overrides: YAML keys to replace, and ``out_channels`` (default ``in_channels``, as the detector's).
+    """
+    from lxl.view_transform import build_view_transform
+
+    wiring = {"out_channels": overrides.pop("out_channels")} if "out_channels" in overrides else {}
+    return build_view_transform(plugin_config(name, cfg, **overrides), grid, in_channels, strides, **wiring)
 
 
 def config_image_size(cfg: DictConfig) -> tuple[int, int]:
@@ -115,21 +193,34 @@ def _total(out) -> torch.Tensor:
     return out.bev.sum() + sum((v for v in out.aux_losses.values()), torch.zeros((), dtype=out.bev.dtype))
 
 
-def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwargs: dict | None = None,
+def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwargs=None,
                          in_channels: int = 8, out_channels: int = 6, strides=(8, 16, 32)) -> dict:
     """Check a view-transform plugin against the contract; raises ``AssertionError`` naming the broken rule.
 
     Builds ``plugin_cls(grid, in_channels, out_channels, strides, **plugin_kwargs)`` on ``cfg``'s grid (default: the
     ``smoke`` experiment) and checks, on random inputs where only the declared ``needs`` are given:
-    output shape ``(B, out_channels, Y, X)`` and channels; finiteness; gradients reaching every declared
-    differentiable input (image features, depth, radar occupancy) and radar points changing the result when
-    declared; independence across batch items (eval mode); a frame with zero radar points; dtype and device
-    following the inputs (float64 here; CUDA too when available).
+    the keyword arguments against the constructor; the declared ``compress`` (a :class:`HeightCompression` with
+    ``out_channels``, or None) and ``impls`` (``impl`` is one of them, and every other implementation gives the
+    same numbers in float64); output shape ``(B, out_channels, Y, X)`` and channels; finiteness; gradients reaching
+    every declared differentiable input (image features, depth, radar occupancy) and radar points changing the
+    result when declared; independence across batch items (eval mode); a frame with zero radar points; dtype and
+    device following the inputs (float64 here; CUDA too when available).
+
+    Args:
+        plugin_kwargs: the plugin's options: a dict or a ``view_transform`` config node (its ``name`` is dropped).
 
     Returns:
         A small report: ``{"out_shape": ..., "needs": ..., "aux_losses": [...]}``.
     """
-    from lxl.view_transform.base import DEPTH, IMAGE_FEATS, RADAR_OCCUPANCY, RADAR_POINTS, ViewTransform
+    from lxl.view_transform.base import (
+        DEPTH,
+        IMAGE_FEATS,
+        RADAR_OCCUPANCY,
+        RADAR_POINTS,
+        HeightCompression,
+        ViewTransform,
+        plugin_options,
+    )
 
     if cfg is None:
         from lxl.api import compose
@@ -138,12 +229,29 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
     assert isinstance(plugin_cls, type) and issubclass(plugin_cls, ViewTransform), (
         f"{plugin_cls!r} must subclass lxl.view_transform.ViewTransform")
     needs = plugin_cls.needs
-    kwargs = dict(plugin_kwargs or {})
+    name = getattr(plugin_cls, "name", plugin_cls.__name__) or plugin_cls.__name__
+    if isinstance(plugin_kwargs, DictConfig):
+        plugin_kwargs = OmegaConf.to_container(plugin_kwargs, resolve=True)
+    kwargs = {k: v for k, v in dict(plugin_kwargs or {}).items() if k != "name"}
+    accepted, required, open_ = plugin_options(plugin_cls)
+    unknown = sorted(set(kwargs) - set(accepted)) if not open_ else []
+    missing = sorted(set(required) - set(kwargs))
+    assert not unknown and not missing, (
+        f"{name}: options {unknown} are not constructor arguments and {missing} are missing (accepted: {accepted})")
     inp, grid = make_view_transform_input(cfg, in_channels, strides)
     torch.manual_seed(0)
     vt = plugin_cls(grid=grid, in_channels=in_channels, out_channels=out_channels, strides=tuple(strides), **kwargs)
     assert vt.out_channels == out_channels, f"out_channels attribute {vt.out_channels} != {out_channels}"
-    name = getattr(plugin_cls, "name", plugin_cls.__name__) or plugin_cls.__name__
+    compress = getattr(vt, "compress", "absent")
+    assert compress is None or isinstance(compress, HeightCompression), (
+        f"{name}: `compress` must be a HeightCompression or None (a plugin that outputs the BEV directly), "
+        f"got {type(compress).__name__}")
+    if compress is not None:
+        assert compress.out_channels == out_channels and isinstance(compress.convs, torch.nn.Module), (
+            f"{name}: compress.out_channels {compress.out_channels} != out_channels {out_channels}")
+    if plugin_cls.impls:
+        assert getattr(vt, "impl", None) in plugin_cls.impls, (
+            f"{name}: `impl` attribute {getattr(vt, 'impl', None)!r} is not one of impls {plugin_cls.impls}")
     vt.train()
     x = inp.restrict(needs)
     out = vt(x)
@@ -196,6 +304,16 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
         vt64 = copy.deepcopy(vt).double()
         out64 = vt64(_cast(inp, torch.float64).restrict(needs))
         assert out64.bev.dtype == torch.float64, f"{name}: output dtype {out64.bev.dtype} for float64 inputs"
+        # every declared implementation gives the same numbers (float64, same weights)
+        for impl in plugin_cls.impls:
+            if impl == vt.impl:
+                continue
+            other = plugin_cls(grid=grid, in_channels=in_channels, out_channels=out_channels, strides=tuple(strides),
+                               **{**kwargs, "impl": impl}).double().eval()
+            other.load_state_dict(vt64.state_dict())
+            got = other(_cast(inp, torch.float64).restrict(needs)).bev
+            err = float((got - out64.bev).abs().max() / out64.bev.abs().max().clamp_min(1e-30))
+            assert err <= 1e-9, f"{name}: impl {impl!r} differs from {vt.impl!r} (max relative error {err:.2e})"
         if torch.cuda.is_available():
             vtc = copy.deepcopy(vt).cuda()
             outc = vtc(_cast(inp, torch.float32, "cuda").restrict(needs))
@@ -218,4 +336,5 @@ def _cast(inp, dtype, device=None):
         radar_points_mask=c(inp.radar_points_mask))
 
 
-__all__ = ["check_view_transform", "config_image_size", "make_batch", "make_sample", "make_view_transform_input"]
+__all__ = ["HandRig", "check_view_transform", "config_image_size", "hand_rig", "make_batch", "make_sample",
+           "make_view_transform_input", "plugin_config", "plugin_from_yaml"]

@@ -5,6 +5,7 @@ import torch
 
 from lxl.api import build_model, compose
 from lxl.testing import make_batch
+from lxl.view_transform import VIEW_TRANSFORMS
 
 
 def _grads(model):
@@ -38,7 +39,7 @@ def test_paper_preset_batch1_shapes_at_every_stage():
     assert dets[0].boxes.shape[1] == 7 and len(dets[0]) <= 3 * 83
 
 
-@pytest.mark.parametrize("vt", ["sampling", "depth_sampling", "lxl_occupancy"])
+@pytest.mark.parametrize("vt", VIEW_TRANSFORMS.names())
 def test_every_trainable_module_gets_a_gradient(vt):
     cfg = compose(["experiment=smoke", f"view_transform={vt}"])
     model = build_model(cfg).train()
@@ -48,6 +49,8 @@ def test_every_trainable_module_gets_a_gradient(vt):
     missing = [n for n, ok in grads.items() if not ok]
     assert not missing, missing
     # the height-compression convs are registered modules (the authors' were a plain list) and train
+    if model.camera.view_transform.compress is None:
+        return  # a plugin that outputs its BEV directly
     names = dict(model.named_parameters())
     hc = [n for n in names if n.startswith("camera.view_transform.compress.convs.")]
     assert len(hc) == 4 * cfg.view_transform.num_convs  # per conv: its weight and bias, BN weight and bias

@@ -1,16 +1,11 @@
 """View-transform plugins: image perspective-view features -> the shared BEV grid.
 
-Built-in plugins register on import; third-party ones through the ``lxl.view_transforms`` entry-point group.
+Every module of this package is imported here, so the built-in plugins (the modules that register one) need no
+list; the others hold the contract (``base``) and the shared maths (``cache``, ``lift``, ``fast_lift``).
+Third-party plugins come through the ``lxl.view_transforms`` entry-point group, imported only when asked for.
 """
 
-from lxl.view_transform import (  # noqa: F401  (registration of the built-in plugins)
-    crn_occupancy,
-    depth_sampling,
-    depth_supervised,
-    lss_splat,
-    lxl_occupancy,
-    sampling,
-)
+from lxl.registry import import_modules
 from lxl.view_transform.base import (
     DEPTH,
     IMAGE_FEATS,
@@ -23,12 +18,20 @@ from lxl.view_transform.base import (
     ViewTransformInput,
     ViewTransformOutput,
     build_view_transform,
+    builtin_names,
+    catalog,
+    check_view_transform_config,
+    plugin_table,
 )
+
+#: the modules of this package (imported: the built-in plugins register themselves)
+MODULES = tuple(import_modules(__name__, __path__))
 
 __all__ = [
     "DEPTH",
     "IMAGE_FEATS",
     "KNOWN_NEEDS",
+    "MODULES",
     "RADAR_OCCUPANCY",
     "RADAR_POINTS",
     "VIEW_TRANSFORMS",
@@ -37,4 +40,8 @@ __all__ = [
     "ViewTransformInput",
     "ViewTransformOutput",
     "build_view_transform",
+    "builtin_names",
+    "catalog",
+    "check_view_transform_config",
+    "plugin_table",
 ]

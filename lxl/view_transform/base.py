@@ -6,11 +6,33 @@ untouched by the switch. Each plugin declares in ``needs`` which inputs it uses;
 modules that provide them (a depth net for ``depth``, the radar occupancy net for ``radar_occupancy``), and
 the detector fills only those fields of :class:`ViewTransformInput`.
 
+The declared contract (what the builder, the benchmark and :func:`lxl.testing.check_view_transform` rely on):
+
+* ``needs`` (class attribute): a frozenset containing ``image_feats``, drawn from :data:`KNOWN_NEEDS`.
+* ``impls`` (class attribute): the names of the plugin's interchangeable implementations of the same numbers, the
+  production one first (the one its YAML selects), the oracles after it (e.g. ``("fast", "literal")``); ``()`` for a
+  plugin with one implementation. A plugin with ``impls`` takes an ``impl`` keyword (validated by
+  :meth:`ViewTransform.select_impl`), one without takes none; checked at registration.
+* ``compress`` (instance attribute): the :class:`HeightCompression` that turns the lifted voxels into the BEV
+  (the benchmark times the lift by replacing ``compress.convs``), or None for a plugin that outputs a BEV directly.
+* Channels: the constructor takes ``(grid, in_channels, out_channels, strides)`` plus the keys of its YAML
+  (no keyword defaults for keys the YAML sets: ``conf/view_transform/<name>.yaml`` is the one place of their
+  values). In the detector the image BEV has ``out_channels = in_channels = C_I`` channels, as in LXL, whose
+  fusion concatenates image and radar BEVs of the same width (C_I = C_P = 384 at the paper config): the builder
+  passes the image branch's width for both and the fusion reads ``view_transform.out_channels``. Plugins must
+  nevertheless support any ``out_channels`` (the contract check uses another one).
+* ``summary`` and ``paper`` (optional class attributes): the one-line description and the paper's section / ablation
+  row, shown in ``docs/view_transforms.md`` (:func:`plugin_table`).
+
+Built-in plugins are the modules of this package that register one (discovered, no hand-kept list); the other
+modules (``base``, ``cache``, ``lift``, ``fast_lift``) hold the shared maths, and no plugin imports another plugin.
+
 Shapes: B batch, N cameras, C channels, h_l w_l feature map of level l, D depth bins, Z Y X voxels, P points.
 """
 
 from __future__ import annotations
 
+import inspect
 from abc import abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -20,8 +42,10 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
+from lxl.errors import ConfigError
 from lxl.geometry.grid import Grid
 from lxl.registry import Registry
+from lxl.view_transform.lift import fold_height
 
 # What a plugin may declare in ``needs``.
 IMAGE_FEATS = "image_feats"
@@ -87,20 +111,25 @@ class ViewTransformOutput:
 
 
 class ViewTransform(nn.Module):
-    """Base class of every view-transform plugin.
+    """Base class of every view-transform plugin (the contract is in the module docstring).
 
-    Subclasses set the class attribute ``needs`` and implement :meth:`forward`. The builder passes the grid and
-    the channel wiring; plugin-specific options come from ``conf/view_transform/<name>.yaml``.
+    Subclasses set the class attributes ``needs`` (and ``impls`` if they have several implementations), set
+    ``self.compress`` and implement :meth:`forward`. The builder passes the grid and the channel wiring;
+    plugin-specific options come from ``conf/view_transform/<name>.yaml``.
 
     Args:
         grid: the BEV/voxel grid (ranges, Z bins, depth bins).
         in_channels: C of the image features (every level).
-        out_channels: channels of the output BEV.
+        out_channels: channels of the output BEV (C_I in the detector: module docstring).
         strides: the image-feature strides of the levels (e.g. (8, 16, 32)).
     """
 
     name: ClassVar[str] = ""
     needs: ClassVar[frozenset[str]] = frozenset({IMAGE_FEATS})
+    impls: ClassVar[tuple[str, ...]] = ()
+    summary: ClassVar[str] = ""
+    paper: ClassVar[str] = ""
+    compress: HeightCompression | None
 
     def __init__(self, grid: Grid, in_channels: int, out_channels: int, strides: tuple[int, ...]) -> None:
         super().__init__()
@@ -108,14 +137,36 @@ class ViewTransform(nn.Module):
         self.in_channels = int(in_channels)
         self.out_channels = int(out_channels)
         self.strides = tuple(int(s) for s in strides)
+        self.compress = None  # a subclass assigns its HeightCompression (then a registered submodule)
 
     @property
     def num_levels(self) -> int:
         return len(self.strides)
 
+    @classmethod
+    def select_impl(cls, impl: str) -> str:
+        """Validate the ``impl`` option against ``impls``; the error names the key and the config file."""
+        if impl not in cls.impls:
+            raise ConfigError("view_transform.impl", f"one of {', '.join(cls.impls)}", got=impl,
+                              hint=f"set in conf/view_transform/{cls.name or cls.__name__}.yaml")
+        return impl
+
     @abstractmethod
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
         """Lift ``inp.image_feats`` to a (B, out_channels, Y, X) BEV."""
+
+
+#: constructor arguments every plugin takes from the builder (not from its YAML)
+WIRING = ("grid", "in_channels", "out_channels", "strides")
+
+
+def plugin_options(cls: type) -> tuple[tuple[str, ...], tuple[str, ...], bool]:
+    """``(accepted, required, open)``: the YAML keys ``cls``'s constructor accepts (wiring excluded), those without a
+    default, and whether it takes ``**kwargs`` (then any key is accepted)."""
+    params = list(inspect.signature(cls.__init__).parameters.values())[1:]  # without self
+    named = [p for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in WIRING]
+    return (tuple(p.name for p in named), tuple(p.name for p in named if p.default is p.empty),
+            any(p.kind is p.VAR_KEYWORD for p in params))
 
 
 def _validate_plugin(name: str, cls: type) -> None:
@@ -125,6 +176,22 @@ def _validate_plugin(name: str, cls: type) -> None:
             f"view transform {name!r}: class attribute `needs` must be a frozenset containing {IMAGE_FEATS!r} "
             f"and drawn from {sorted(KNOWN_NEEDS)}; got {needs!r}"
         )
+    impls = getattr(cls, "impls", None)
+    if not isinstance(impls, tuple) or not all(isinstance(i, str) and i for i in impls) or \
+            len(set(impls)) != len(impls):
+        raise TypeError(f"view transform {name!r}: class attribute `impls` must be a tuple of distinct names "
+                        f"(production implementation first), or () for one implementation; got {impls!r}")
+    params = inspect.signature(cls.__init__).parameters
+    accepted, _, open_ = plugin_options(cls)
+    missing = [w for w in WIRING if w not in params] if not open_ else []
+    if missing:
+        raise TypeError(f"view transform {name!r}: __init__ must take {', '.join(WIRING)}; missing {missing}")
+    if not open_ and bool(impls) != ("impl" in accepted):
+        raise TypeError(f"view transform {name!r}: a plugin takes an `impl` keyword exactly when it declares "
+                        f"`impls`; impls={impls!r}, impl keyword {'present' if 'impl' in accepted else 'absent'}")
+    for attr in ("summary", "paper"):
+        if not isinstance(getattr(cls, attr, ""), str) or "\n" in getattr(cls, attr, ""):
+            raise TypeError(f"view transform {name!r}: class attribute `{attr}` must be a one-line string")
 
 
 VIEW_TRANSFORMS: Registry[ViewTransform] = Registry(
@@ -132,24 +199,99 @@ VIEW_TRANSFORMS: Registry[ViewTransform] = Registry(
 )
 
 
+def check_view_transform_config(node: Mapping) -> type[ViewTransform]:
+    """Check the keys of a ``view_transform`` config node against its plugin's constructor; returns the class.
+
+    Raises:
+        ConfigError: ``view_transform.name`` unknown; ``view_transform.<key>`` not accepted by the plugin (the
+            message lists the accepted keys); a constructor argument without a value.
+    """
+    keys = [str(k) for k in node.keys()]
+    name = node.get("name") if "name" in keys else None
+    if not isinstance(name, str) or name not in VIEW_TRANSFORMS:
+        raise ConfigError("view_transform.name", f"one of {', '.join(VIEW_TRANSFORMS.names())}",
+                          got=name if "name" in keys else "nothing")
+    cls = VIEW_TRANSFORMS.get(name)
+    accepted, required, open_ = plugin_options(cls)
+    where = f"conf/view_transform/{name}.yaml"
+    for key in keys:
+        if key != "name" and not open_ and key not in accepted:
+            raise ConfigError(f"view_transform.{key}", f"one of name, {', '.join(accepted)}", got=key,
+                              hint=f"not an option of {name!r} ({where})")
+    for key in required:
+        if key not in keys:
+            raise ConfigError(f"view_transform.{key}", "a value", got="nothing",
+                              hint=f"{name!r} needs it ({where} sets it)")
+    return cls
+
+
 def build_view_transform(
     cfg: Mapping, grid: Grid, in_channels: int, strides: Sequence[int], **overrides
 ) -> ViewTransform:
     """The plugin a ``conf/view_transform/<name>.yaml`` node describes, wired to the image branch.
 
-    The one place a plugin is constructed (detector builder, contract check, benchmark, tests).
+    The one place a plugin is constructed (detector builder, contract check, benchmark, tests). The node's keys are
+    checked first (:func:`check_view_transform_config`).
 
     Args:
         cfg: the ``view_transform`` config node (``name`` + the plugin's keyword arguments), resolved or not.
         grid: the BEV/voxel grid.
-        in_channels: C of the image features; the output BEV has as many channels.
+        in_channels: C of the image features; the output BEV has as many channels (module docstring), unless
+            ``out_channels`` is among the overrides (tests, contract checks).
         strides: the image-feature strides of the levels.
-        **overrides: keyword arguments replacing the node's (e.g. ``impl="literal"``).
+        **overrides: keyword arguments replacing the node's (e.g. ``impl="literal"``), and ``out_channels``.
     """
     kwargs = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    out_channels = overrides.pop("out_channels", in_channels)
     kwargs.update(overrides)
-    cls = VIEW_TRANSFORMS.get(kwargs.pop("name"))
-    return cls(grid=grid, in_channels=in_channels, out_channels=in_channels, strides=tuple(strides), **kwargs)
+    cls = check_view_transform_config(kwargs)
+    kwargs.pop("name")
+    return cls(grid=grid, in_channels=in_channels, out_channels=out_channels, strides=tuple(strides), **kwargs)
+
+
+def builtin_names() -> list[str]:
+    """The registered plugins defined in lxl's own package (not third-party ones), sorted."""
+    package = __name__.rpartition(".")[0] + "."
+    return [n for n in VIEW_TRANSFORMS.names() if VIEW_TRANSFORMS.get(n).__module__.startswith(package)]
+
+
+def plugin_table(names: Sequence[str] | None = None) -> str:
+    """The Markdown table of plugins (default: the built-in ones): name, needs, implementations, summary, paper.
+
+    A plugin without ``summary`` shows its class docstring's first line.
+    """
+    rows = ["| name | needs | impls | what it does | paper |", "|---|---|---|---|---|"]
+    for name in builtin_names() if names is None else names:
+        cls = VIEW_TRANSFORMS.get(name)
+        summary = cls.summary or (inspect.getdoc(cls) or "").split("\n")[0]
+        needs = ", ".join(f"`{n}`" for n in sorted(cls.needs))
+        impls = " / ".join(f"`{i}`" for i in cls.impls) or "-"
+        rows.append(f"| `{name}` | {needs} | {impls} | {summary} | {cls.paper or '-'} |")
+    return "\n".join(rows) + "\n"
+
+
+CATALOG_HEAD = """# View-transform plugins
+
+<!-- Generated by lxl.view_transform.catalog() from the registry; do not edit. Regenerate with
+python -c "import lxl.view_transform as v; open('docs/view_transforms.md', 'w').write(v.catalog())" -->
+
+The image view transforms are plugins of one registry (`lxl.view_transform.VIEW_TRANSFORMS`), chosen with
+`view_transform=<name>`; the name is also the MLflow param and the report row. Each produces the same
+`(B, C, Y, X)` BEV, so the rest of the detector is untouched. A built-in plugin is one module of
+`lxl/view_transform/` plus its `conf/view_transform/<name>.yaml` (the one place of its option values); the package
+finds its modules itself. `needs` are the inputs it reads (the builder creates a depth net for `depth`, the radar
+occupancy net for `radar_occupancy`); `impls` its interchangeable implementations of the same numbers, the
+production one first, the oracles after it (`impl: ...` in the YAML). The contract (`needs`, `impls`,
+`compress`, channels) is documented in `lxl/view_transform/base.py` and checked by
+`lxl.testing.check_view_transform`.
+
+"""
+
+
+def catalog() -> str:
+    """``docs/view_transforms.md``: a short header and the built-in plugins' :func:`plugin_table` (a test checks
+    that the committed file equals it)."""
+    return CATALOG_HEAD + plugin_table()
 
 
 class HeightCompression(nn.Module):
@@ -162,10 +304,10 @@ class HeightCompression(nn.Module):
         in_channels: channels per height bin (C', e.g. C_I, or 2 C_I for LXL's two branches).
         z_bins: Z.
         out_channels: output BEV channels.
-        num_convs: convs in total (LXL: 3).
+        num_convs: convs in total (LXL: 3; the plugin's YAML sets it).
     """
 
-    def __init__(self, in_channels: int, z_bins: int, out_channels: int, num_convs: int = 3) -> None:
+    def __init__(self, in_channels: int, z_bins: int, out_channels: int, num_convs: int) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         c = in_channels * z_bins
@@ -178,11 +320,8 @@ class HeightCompression(nn.Module):
         self.convs = nn.Sequential(*layers)
         self.in_channels, self.z_bins, self.out_channels = in_channels, z_bins, out_channels
 
-    @staticmethod
-    def fold(voxels: torch.Tensor) -> torch.Tensor:
-        """(B, C', Z, Y, X) -> (B, Z*C', Y, X), channel index ``z * C' + c`` (z-major)."""
-        b, c, z, y, x = voxels.shape
-        return voxels.transpose(1, 2).reshape(b, z * c, y, x)  # (B,C',Z,Y,X) -> (B,Z,C',Y,X) -> (B,Z*C',Y,X)
+    #: (B, C', Z, Y, X) -> (B, Z*C', Y, X), channel index ``z * C' + c`` (z-major)
+    fold = staticmethod(fold_height)
 
     def forward(self, voxels_or_bev: torch.Tensor) -> torch.Tensor:
         """(B, C', Z, Y, X) voxels, or an already folded (B, Z*C', Y, X) map -> (B, out_channels, Y, X)."""

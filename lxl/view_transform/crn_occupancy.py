@@ -3,7 +3,7 @@ Study", Table "Ablation studies on image feature lifting and radar assistance", 
 (CRN)"; CRN's radar-assisted view transform, ``docs/model.md`` §5.3).
 
 The radar points are projected onto the image plane and voxelised into the frustum of one feature level
-(``frustum_level``, default the stride-16 one): D depth bins (``floor(d / step)``) x h_l rows x w_l columns, the
+(``frustum_level``; the YAML picks the stride-16 one): D depth bins (``floor(d / step)``) x h_l rows x w_l columns, the
 cell of pixel (u, v) being ``(floor(v h_l / H), floor(u w_l / W))`` (= ``floor(v / s)``, ``floor(u / s)`` on the
 padded input), with per-cell inputs [occupied, log(1 + count), mean of the non-xyz point features]. A few dense
 3-D convs and a sigmoid turn them into an occupancy in image coordinates (B, N, D, h_l, w_l), with a low prior
@@ -13,9 +13,10 @@ trilinearly at every voxel centre's (u, v, d), exactly as the depth is, and mult
 features: ``voxels = cat(sum_l F_l D_l, (sum_l F_l) O_crn)``, then height compression with 2 C_I channels per
 height bin. The per-frame projection + voxelisation + 3-D convs are the cost the paper calls time-consuming.
 
-``impl: literal`` resamples with ``grid_sample`` (the oracle); ``impl: fast`` (default) samples the frustum
-occupancy with the same cached trilinear taps as the depth (:mod:`lxl.view_transform.fast_lift`) and gathers both
-branches in one ``embedding_bag``; same numbers. The per-frame voxelisation and 3-D convs remain either way.
+``impl: literal`` resamples with ``grid_sample`` (the oracle); ``impl: fast`` samples the frustum occupancy with
+the same cached trilinear taps as the depth (:mod:`lxl.view_transform.fast_lift`) and gathers both branches in one
+``embedding_bag``; same numbers: :class:`~lxl.view_transform.fast_lift.SamplingLift` with the branches
+``("depth", "frustum_occupancy")``. The per-frame voxelisation and 3-D convs remain either way.
 
 Input -> output: per level features (B, N, C_I, h_l, w_l), depth (B, N, D, h_l, w_l), radar points (B, P, F) with
 mask (B, P) -> BEV (B, out_channels, Y, X).
@@ -42,11 +43,8 @@ from lxl.view_transform.base import (
     ViewTransformInput,
     ViewTransformOutput,
 )
-from lxl.view_transform.depth_supervised import project_points
-from lxl.view_transform.fast_lift import LiftCache, check_impl, gather_lift, get_lut, sample_volumes
-from lxl.view_transform.lift import project_voxels, sample_depth_literal, sample_features_literal, to_voxels
-
-VOD_POINT_FEATURES = ("x", "y", "z", "rcs", "v_r", "v_r_comp", "time")
+from lxl.view_transform.fast_lift import SamplingLift
+from lxl.view_transform.lift import DEPTH_WEIGHTED, FRUSTUM_OCCUPANCY, project_points
 
 
 def frustum_cell_channels(num_point_features: int) -> int:
@@ -110,7 +108,7 @@ class FrustumOccupancyNet(nn.Module):
         prior: initial occupancy everywhere (the last bias is ``logit(prior)``; CRN's ``bias_init_with_prob(0.01)``).
     """
 
-    def __init__(self, in_channels: int, width: int = 16, num_layers: int = 3, prior: float = 0.01) -> None:
+    def __init__(self, in_channels: int, width: int, num_layers: int, prior: float) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         c = in_channels
@@ -127,7 +125,8 @@ class FrustumOccupancyNet(nn.Module):
 
 @VIEW_TRANSFORMS.register("crn_occupancy")
 class CRNOccupancy(ViewTransform):
-    """Depth-based sampling plus a CRN-style frustum occupancy of the radar points.
+    """Depth-based sampling plus a CRN-style frustum occupancy of the radar points (values in
+    ``conf/view_transform/crn_occupancy.yaml``).
 
     Args:
         grid, in_channels, out_channels, strides: as :class:`ViewTransform`.
@@ -143,13 +142,14 @@ class CRNOccupancy(ViewTransform):
     """
 
     needs = frozenset({IMAGE_FEATS, DEPTH, RADAR_POINTS})
+    impls = ("fast", "literal")
+    summary = "radar voxelised in the image frustum, 3-D convs -> occupancy, sampled like depth"
+    paper = "Sampling / 3D Occupancy Grids (CRN) (Sec. IV-D)"
 
-    def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int = 3,
-                 frustum_level: int = 1, occ_channels: int = 16, occ_layers: int = 3, occ_prior: float = 0.01,
-                 point_features=VOD_POINT_FEATURES, impl: str = "fast", cache_size: int = 16) -> None:
+    def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int, frustum_level: int,
+                 occ_channels: int, occ_layers: int, occ_prior: float, point_features, impl: str,
+                 cache_size: int) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
-        self.impl = check_impl(impl, "crn_occupancy")
-        self.lift_cache = LiftCache(max_cameras=cache_size)  # plain attribute: not in the state dict
         if not 0 <= int(frustum_level) < self.num_levels:
             raise ValueError(f"view_transform.frustum_level {frustum_level}: expected an index into the "
                              f"{self.num_levels} levels of strides {self.strides}")
@@ -157,6 +157,9 @@ class CRNOccupancy(ViewTransform):
         if self.point_features[:3] != ("x", "y", "z"):
             raise ValueError(f"view_transform.point_features {list(self.point_features)}: expected x, y, z first")
         self.frustum_level = int(frustum_level)
+        self.lifter = SamplingLift(grid, (DEPTH_WEIGHTED, FRUSTUM_OCCUPANCY), self.select_impl(impl), cache_size,
+                                   occupancy_level=self.frustum_level)
+        self.impl = self.lifter.impl
         self.occupancy_net = FrustumOccupancyNet(frustum_cell_channels(len(self.point_features)), int(occ_channels),
                                                  int(occ_layers), float(occ_prior))
         self.compress = HeightCompression(2 * in_channels, grid.nz, out_channels, num_convs)
@@ -192,29 +195,9 @@ class CRNOccupancy(ViewTransform):
             (B, 2C, Z, Y, X): channels [0, C) are ``depth_sampling``'s voxels, [C, 2C) the occupancy-weighted ones
             (a strided view of the height compression's input on the fast path).
         """
-        return self._lift(inp, occupancy)[1]
-
-    def _lift(self, inp: ViewTransformInput, occupancy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The height compression's input and the (B, 2C, Z, Y, X) voxels of :meth:`lift`."""
-        if self.impl == "fast":
-            lut = get_lut(self.lift_cache, self.grid, inp, branches=2)
-            depth = sample_volumes(inp.depth, lut)  # (Q, L)
-            occ = sample_volumes([occupancy], lut, levels=[self.frustum_level])  # (Q, 1): the same trilinear taps
-            res = gather_lift(inp.image_feats, lut, [depth, occ])
-            return res.folded, res.voxels
-        proj = project_voxels(self.grid, inp.img_T_radar, inp.image_shape)
-        weighted, plain = 0, 0
-        for fl, dl in zip(inp.image_feats, inp.depth):
-            s = sample_features_literal(fl, proj)  # (B, N, C, V)
-            weighted = weighted + s * sample_depth_literal(dl, proj)[:, :, None]
-            plain = plain + s
-        occ = sample_depth_literal(occupancy.to(plain.dtype), proj)[:, :, None]  # (B, N, V) -> (B, N, 1, V)
-        vox = torch.cat([weighted, plain * occ], dim=2)  # (B, N, 2C, V)
-        vox = (vox * proj.mask[:, :, None].to(vox.dtype)).sum(1)  # (B, N, 2C, V) -> (B, 2C, V)
-        vox = to_voxels(vox, self.grid)  # (B, 2C, V) -> (B, 2C, Z, Y, X)
-        return vox, vox
+        return self.lifter(inp, occupancy).voxels
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
         occupancy = self.predict_occupancy(self.voxelize(inp))  # (B, N, D, h, w)
-        x, vox = self._lift(inp, occupancy)
-        return ViewTransformOutput(bev=self.compress(x), voxels=vox)
+        res = self.lifter(inp, occupancy)
+        return ViewTransformOutput(bev=self.compress(res.folded), voxels=res.voxels)

@@ -11,8 +11,9 @@ target is taken only on feature pixels that have a target, normalised by their n
 averaged over the levels (so the weight means what it means for BEVDepth's single level) and weighted by
 ``depth_loss_weight`` (3.0, as BEVDepth and CRN); the result is returned as ``aux_losses["vt/depth"]``.
 
-The lift has ``depth_sampling``'s two implementations (``impl: fast`` look-up table + one ``embedding_bag``, the
-default, or ``impl: literal`` ``grid_sample``; same numbers).
+The lift has ``depth_sampling``'s two implementations (``impl: fast`` look-up table + one ``embedding_bag``, or
+``impl: literal`` ``grid_sample``; same numbers): the same :class:`~lxl.view_transform.fast_lift.SamplingLift`
+with the branch ``"depth"``. The radar points are projected with :func:`lxl.view_transform.lift.project_points`.
 
 Input -> output: per level features (B, N, C_I, h_l, w_l) and depth (B, N, D, h_l, w_l), radar points (B, P, F)
 with mask (B, P) -> BEV (B, out_channels, Y, X) and the scalar loss ``vt/depth``.
@@ -37,31 +38,8 @@ from lxl.view_transform.base import (
     ViewTransformInput,
     ViewTransformOutput,
 )
-from lxl.view_transform.depth_sampling import depth_weighted_lift, depth_weighted_lift_fast
-from lxl.view_transform.fast_lift import LiftCache, check_impl
-
-
-def project_points(points: torch.Tensor, img_T_radar: torch.Tensor, eps: float = 1e-5):
-    """Radar points -> pixel coordinates and camera depth in every camera.
-
-    The maths runs in at least float32 (float64 inputs stay float64, half precision is promoted).
-
-    Args:
-        points: (B, P, F) radar points; columns 0-2 are x, y, z in metres.
-        img_T_radar: (B, N, 4, 4) radar -> ``[u*d, v*d, d, 1]``.
-        eps: points with depth ``d <= eps`` are behind (or on) the camera plane.
-
-    Returns:
-        ``(u, v, d, front)``: (B, N, P) pixel column, pixel row, depth in metres, and the bool ``d > eps``
-        (u and v are finite but meaningless where ``front`` is False).
-    """
-    dtype = torch.promote_types(points.dtype, torch.float32)
-    xyz = points[..., :3].to(dtype)
-    t = img_T_radar.to(device=points.device, dtype=dtype)
-    cam = torch.einsum("bnij,bpj->bnpi", t[..., :3, :3], xyz) + t[..., None, :3, 3]  # (B, N, P, 3)
-    d = cam[..., 2]
-    d_safe = torch.clamp(d, min=eps)
-    return cam[..., 0] / d_safe, cam[..., 1] / d_safe, d, d > eps
+from lxl.view_transform.fast_lift import SamplingLift
+from lxl.view_transform.lift import DEPTH_WEIGHTED, project_points
 
 
 def pixel_depth_map(
@@ -184,7 +162,8 @@ def depth_bce(probs: torch.Tensor, one_hot: torch.Tensor, valid: torch.Tensor) -
 
 @VIEW_TRANSFORMS.register("depth_supervised")
 class DepthSupervised(ViewTransform):
-    """Depth-based sampling with a radar-supervised BEVDepth depth loss.
+    """Depth-based sampling with a radar-supervised BEVDepth depth loss (values in
+    ``conf/view_transform/depth_supervised.yaml``).
 
     Args:
         grid, in_channels, out_channels, strides: as :class:`ViewTransform`.
@@ -196,14 +175,17 @@ class DepthSupervised(ViewTransform):
     """
 
     needs = frozenset({IMAGE_FEATS, DEPTH, RADAR_POINTS})
+    impls = ("fast", "literal")
+    summary = "`depth_sampling` + BEVDepth-style BCE on depth targets made from radar points (`vt/depth`)"
+    paper = "Sampling / Depth Supervise (Sec. IV-D)"
 
-    def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int = 3,
-                 depth_loss_weight: float = 3.0, impl: str = "fast", cache_size: int = 16) -> None:
+    def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int,
+                 depth_loss_weight: float, impl: str, cache_size: int) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
-        self.impl = check_impl(impl, "depth_supervised")
+        self.lifter = SamplingLift(grid, (DEPTH_WEIGHTED,), self.select_impl(impl), cache_size)
+        self.impl = self.lifter.impl
         self.compress = HeightCompression(in_channels, grid.nz, out_channels, num_convs)
         self.depth_loss_weight = float(depth_loss_weight)
-        self.lift_cache = LiftCache(max_cameras=cache_size)  # plain attribute: not in the state dict
 
     def depth_targets(self, inp: ViewTransformInput):
         """Per level ``(depth, one_hot, valid)`` of :func:`radar_depth_targets` (no gradient)."""
@@ -228,8 +210,5 @@ class DepthSupervised(ViewTransform):
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
         aux = {"vt/depth": self.depth_loss(inp)}
-        if self.impl == "literal":
-            vox, _ = depth_weighted_lift(self.grid, inp)  # (B, C, Z, Y, X), exactly depth_sampling's
-            return ViewTransformOutput(bev=self.compress(vox), aux_losses=aux, voxels=vox)
-        res = depth_weighted_lift_fast(self.lift_cache, self.grid, inp)
+        res = self.lifter(inp)  # voxels (B, C, Z, Y, X), exactly depth_sampling's
         return ViewTransformOutput(bev=self.compress(res.folded), aux_losses=aux, voxels=res.voxels)

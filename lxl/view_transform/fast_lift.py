@@ -3,7 +3,8 @@
 The literal lift (:mod:`lxl.view_transform.lift`) calls ``grid_sample`` once per level for the features and once per
 level for the depth (5-D, trilinear), materialises ``levels x voxels x channels`` copies, multiplies, sums and masks.
 Everything about *where* it samples depends only on the calibration, the image and level shapes and the grid, so
-this module computes it once per calibration (:func:`camera_lut`, cached by :class:`LiftCache`) and per frame only
+this module computes it once per calibration (:func:`camera_lut`, cached by
+:class:`~lxl.view_transform.cache.CalibrationCache`) and per frame only
 reads and accumulates features (``docs/performance.md`` §2 and §5):
 
 * **LUT per camera** (:class:`CameraLUT`): the Q voxels whose centre passes the mask of
@@ -37,11 +38,14 @@ Gradients flow to the feature table, to the depth probabilities (through ``P_l``
 the occupancy (:class:`_Gather`: the table gradient is the transposed gather, another ``embedding_bag`` over a
 sample order precomputed per calibration, so no per-step sort; the scale gradients are dot products of the output
 gradient with the per-level bilinear samples). Forward and backward are the same code in training and inference.
+
+:class:`SamplingLift` is what the five sampling-family plugins hold: their branch list, the ``impl`` switch
+between :func:`lift_fast` and the literal :func:`~lxl.view_transform.lift.lift_literal`, and the look-up-table cache.
+This module imports :mod:`~lxl.view_transform.lift` (one way) and no plugin.
 """
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -50,16 +54,16 @@ import torch.nn.functional as F
 from einops import rearrange
 
 from lxl.geometry.grid import Grid
-from lxl.view_transform.lift import project_voxels
-
-IMPLS = ("fast", "literal")
-
-
-def check_impl(impl: str, plugin: str) -> str:
-    """Validate a plugin's ``impl`` option; the error names the config file."""
-    if impl not in IMPLS:
-        raise ValueError(f"view_transform.impl {impl!r} (conf/view_transform/{plugin}.yaml): expected one of {IMPLS}")
-    return impl
+from lxl.view_transform.cache import CalibrationCache
+from lxl.view_transform.lift import (
+    DEPTH_WEIGHTED,
+    FRUSTUM_OCCUPANCY,
+    OCCUPANCY,
+    check_branches,
+    fold_height,
+    lift_literal,
+    project_voxels,
+)
 
 
 # --- per camera LUT ------------------------------------------------------------------------------------------------
@@ -305,73 +309,21 @@ def combine_luts(cameras: Sequence[CameraLUT], batch_size: int, num_cameras: int
     )
 
 
-class LiftCache:
-    """Caches :class:`CameraLUT` per calibration and the last :class:`LiftLUT` per branch count.
+def batch_lut(cache: CalibrationCache, grid: Grid, img_T_radar: torch.Tensor, image_shape: tuple[int, int],
+              level_shapes: Sequence[tuple[int, int]], branches: int = 1,
+              dtype: torch.dtype = torch.float32) -> LiftLUT:
+    """The batch LUT for these calibrations (B, N, 4, 4), shapes, branch count and feature dtype, from ``cache``.
 
-    Keys are the exact float64 values of each camera's ``img_T_radar`` plus the grid, image shape, level shapes,
-    device and compute precision (float64 features or not), so any change of calibration (or of shapes)
-    recomputes, and a batch whose frames have different calibrations gets one LUT per camera. Per-camera entries
-    beyond ``max_cameras`` are evicted least recently used. Building the key copies the (B, N, 4, 4) matrices to
-    the CPU (a sync on CUDA; 16 numbers per camera).
-
-    Attributes:
-        camera_builds: how many camera LUTs were computed (for tests and benchmarks).
-        batch_builds: how many batch LUTs were assembled.
+    One :class:`CameraLUT` per camera and setting (grid, image shape, level shapes, float64 features or not; the
+    branch count only changes how they are combined, so it is the cache's batch slot).
     """
-
-    def __init__(self, max_cameras: int = 16) -> None:
-        self.max_cameras = int(max_cameras)
-        self._cameras: OrderedDict[tuple, CameraLUT] = OrderedDict()
-        self._batches: dict[int, tuple[tuple, LiftLUT]] = {}
-        self.camera_builds = 0
-        self.batch_builds = 0
-
-    def clear(self) -> None:
-        self._cameras.clear()
-        self._batches.clear()
-
-    def __deepcopy__(self, memo):  # a copied module (e.g. ``.double()`` in tests) starts with an empty cache
-        return LiftCache(self.max_cameras)
-
-    def get(self, grid: Grid, img_T_radar: torch.Tensor, image_shape: tuple[int, int],
-            level_shapes: Sequence[tuple[int, int]], branches: int = 1,
-            dtype: torch.dtype = torch.float32) -> LiftLUT:
-        """The batch LUT for these calibrations (B, N, 4, 4), shapes and feature dtype; computed only on a miss."""
-        b, n = img_T_radar.shape[:2]
-        level_shapes = tuple((int(h), int(w)) for h, w in level_shapes)
-        float64 = dtype == torch.float64
-        setting = (grid, tuple(int(s) for s in image_shape), level_shapes, str(img_T_radar.device), float64)
-        mats = img_T_radar.detach().to("cpu", torch.float64).reshape(b * n, 16)  # (B, N, 4, 4) -> (B*N, 16)
-        cam_keys = tuple(m.numpy().tobytes() for m in mats)
-        key = (setting, b, n, cam_keys)
-        hit = self._batches.get(branches)
-        if hit is not None and hit[0] == key:
-            return hit[1]
-        # normal tensors even when built in inference mode, so a LUT cached during evaluation serves training too
-        with torch.inference_mode(False), torch.no_grad():
-            lut = self._build(grid, img_T_radar.detach().clone(), image_shape, level_shapes, branches, setting,
-                              cam_keys)
-        self._batches[branches] = (key, lut)
-        self.batch_builds += 1
-        return lut
-
-    def _build(self, grid, img_T_radar, image_shape, level_shapes, branches, setting, cam_keys) -> LiftLUT:
-        """Fetch or compute every camera's LUT (LRU bookkeeping), then combine them for the batch."""
-        b, n = img_T_radar.shape[:2]
-        cams = []
-        for ck, t in zip(cam_keys, img_T_radar.reshape(b * n, 4, 4)):  # camera b * N + n
-            ckey = (setting, ck)
-            lut = self._cameras.get(ckey)
-            if lut is None:
-                lut = camera_lut(grid, t, image_shape, level_shapes, float64=setting[-1])
-                self.camera_builds += 1
-                self._cameras[ckey] = lut
-                while len(self._cameras) > self.max_cameras:
-                    self._cameras.popitem(last=False)
-            else:
-                self._cameras.move_to_end(ckey)
-            cams.append(lut)
-        return combine_luts(cams, b, n, grid, level_shapes, branches)
+    level_shapes = tuple((int(h), int(w)) for h, w in level_shapes)
+    float64 = dtype == torch.float64
+    setting = ("lut", grid, tuple(int(s) for s in image_shape), level_shapes, float64)
+    return cache.get(
+        img_T_radar, setting, slot=branches,
+        camera=lambda t: camera_lut(grid, t, image_shape, level_shapes, float64=float64),
+        combine=lambda cams, b, n: combine_luts(cams, b, n, grid, level_shapes, branches))
 
 
 # --- per frame -----------------------------------------------------------------------------------------------------
@@ -507,7 +459,7 @@ def gather_lift(image_feats: Sequence[torch.Tensor], lut: LiftLUT,
 
     Args:
         image_feats: per level (B, N, C, h_l, w_l).
-        lut: from :class:`LiftCache` with ``branches == len(scales)``.
+        lut: from :func:`batch_lut` with ``branches == len(scales)``.
         scales: per branch, a (Q, L) per-(camera voxel, level) factor (e.g. the sampled depth probability), a (Q, 1)
             per-voxel factor broadcast over levels (e.g. an occupancy), or None for 1 (plain sampling).
 
@@ -534,9 +486,9 @@ def level_shapes(inp) -> tuple[tuple[int, int], ...]:
     return tuple((int(f.shape[-2]), int(f.shape[-1])) for f in inp.image_feats)
 
 
-def get_lut(cache: LiftCache, grid: Grid, inp, branches: int) -> LiftLUT:
+def get_lut(cache: CalibrationCache, grid: Grid, inp, branches: int) -> LiftLUT:
     """The cached LUT of a :class:`~lxl.view_transform.base.ViewTransformInput` (its calibration, shapes, dtype)."""
-    return cache.get(grid, inp.img_T_radar, inp.image_shape, level_shapes(inp), branches=branches,
+    return batch_lut(cache, grid, inp.img_T_radar, inp.image_shape, level_shapes(inp), branches=branches,
                      dtype=inp.image_feats[0].dtype)
 
 
@@ -545,5 +497,73 @@ def occupancy_scale(occupancy: torch.Tensor, lut: LiftLUT) -> torch.Tensor:
     return occupancy.reshape(-1)[lut.occ_index][:, None]  # (B*Z*Y*X,) -> (Q, 1)
 
 
-__all__ = ["CameraLUT", "IMPLS", "LiftCache", "LiftLUT", "LiftResult", "camera_lut", "check_impl", "combine_luts",
-           "feature_table", "gather_lift", "get_lut", "level_shapes", "occupancy_scale", "sample_volumes"]
+def lift_fast(cache: CalibrationCache, grid: Grid, inp, branches: tuple[str, ...],
+              occupancy: torch.Tensor | None = None, occupancy_level: int | None = None) -> LiftResult:
+    """:func:`~lxl.view_transform.lift.lift_literal` from the cached LUT, all branches in ONE ``embedding_bag``.
+
+    Per branch the scale of :func:`gather_lift`: ``"plain"`` 1, ``"depth"`` the sampled depth probability (Q, L),
+    ``"occupancy"`` the (B, Z, Y, X) voxel occupancy at the voxel (Q, 1), ``"frustum_occupancy"`` the (B, N, D, h, w)
+    occupancy of level ``occupancy_level`` sampled with the same trilinear taps as the depth (Q, 1).
+
+    Returns:
+        :class:`LiftResult` with ``len(branches)`` branches: ``folded`` (B, Z*K*C, Y, X), ``voxels`` (B, K*C, Z, Y, X).
+    """
+    branches = check_branches(branches)
+    lut = get_lut(cache, grid, inp, branches=len(branches))
+    depth = sample_volumes(inp.depth, lut) if DEPTH_WEIGHTED in branches else None  # (Q, L)
+    scales: list[torch.Tensor | None] = []
+    for kind in branches:
+        if kind == DEPTH_WEIGHTED:
+            scales.append(depth)
+        elif kind == OCCUPANCY:
+            scales.append(occupancy_scale(occupancy, lut))  # (Q, 1)
+        elif kind == FRUSTUM_OCCUPANCY:
+            scales.append(sample_volumes([occupancy], lut, levels=[occupancy_level]))  # (Q, 1): the depth's taps
+        else:
+            scales.append(None)  # plain: weight 1
+    return gather_lift(inp.image_feats, lut, scales)
+
+
+class SamplingLift:
+    """The sampling family's lift, composed once and held by each of its plugins (not a module: no parameters).
+
+    Args:
+        grid: the voxel grid.
+        branches: the branch kinds (:mod:`lxl.view_transform.lift`), concatenated over channels in this order.
+        impl: ``"fast"`` (:func:`lift_fast`) or ``"literal"`` (:func:`~lxl.view_transform.lift.lift_literal`),
+            validated by the plugin (:meth:`~lxl.view_transform.base.ViewTransform.select_impl`).
+        cache_size: calibrations whose LUT is kept.
+        occupancy_level: the level whose frustum a ``"frustum_occupancy"`` lives on.
+
+    Attributes:
+        cache: the :class:`~lxl.view_transform.cache.CalibrationCache` of LUTs (not in the state dict).
+    """
+
+    def __init__(self, grid: Grid, branches: tuple[str, ...], impl: str, cache_size: int,
+                 occupancy_level: int | None = None) -> None:
+        self.grid, self.branches, self.impl = grid, check_branches(branches), impl
+        self.occupancy_level = occupancy_level
+        self.cache = CalibrationCache(cache_size)
+
+    @property
+    def channels_factor(self) -> int:
+        """K: the lifted voxels have K * C_I channels per height bin."""
+        return len(self.branches)
+
+    def __call__(self, inp, occupancy: torch.Tensor | None = None) -> LiftResult:
+        """The height compression's input and the voxels.
+
+        Returns:
+            :class:`LiftResult`: ``folded`` (B, Z*K*C, Y, X), ``voxels`` (B, K*C, Z, Y, X) (on the fast path
+            views of one buffer; on the literal path ``folded`` is :func:`~lxl.view_transform.lift.fold_height`
+            of ``voxels``).
+        """
+        if self.impl == "literal":
+            vox = lift_literal(self.grid, inp, self.branches, occupancy)
+            return LiftResult(folded=fold_height(vox), voxels=vox)
+        return lift_fast(self.cache, self.grid, inp, self.branches, occupancy, self.occupancy_level)
+
+
+__all__ = ["CameraLUT", "LiftLUT", "LiftResult", "SamplingLift", "batch_lut", "camera_lut", "combine_luts",
+           "feature_table", "gather_lift", "get_lut", "level_shapes", "lift_fast", "occupancy_scale",
+           "sample_volumes"]

@@ -1,10 +1,23 @@
-"""Parameter-free lifting shared by the sampling-family plugins (LXL paper, Sec. III-D "Feature Lifting").
+"""Parameter-free lifting maths shared by the plugins, the literal formulas (LXL paper, Sec. III-D "Feature Lifting").
 
 Voxel centres of the grid are projected into the image with ``img_T_radar``; each level's features are
 sampled bilinearly at the projected pixel (``F.grid_sample``, ``align_corners=False``, zero padding, exactly
 as the authors' ``SamplingBasedViewTrans``), and the depth distributions trilinearly at (u, v, d). These
 literal ``grid_sample`` functions are the reference (oracle) implementation of the sampling family; the plugins' default
 ``impl: fast`` computes the same numbers from a cached look-up table (:mod:`lxl.view_transform.fast_lift`).
+
+The sampling family's lifted voxels are a concatenation of *branches* over channels (:func:`lift_literal`), each
+``sum_l F_l(u, v) * s_l`` masked and summed over cameras, with the per-branch scale ``s_l``:
+
+* ``"plain"``: 1 (``sampling``; LXL's ``F'' = sum_l F_l`` before the occupancy);
+* ``"depth"``: the level's depth probability sampled trilinearly at the voxel's (u, v, d) (``depth_sampling``);
+* ``"occupancy"``: a (B, Z, Y, X) voxel occupancy, multiplied after the camera sum (``lxl_occupancy``);
+* ``"frustum_occupancy"``: a per-camera (B, N, D, h, w) occupancy in the image frustum of one level, sampled
+  trilinearly like the depth (``crn_occupancy``).
+
+Also here: the projection of radar points into the image (:func:`project_points`) and the height fold
+(:func:`fold_height`). This module imports no other module of the package; :mod:`~lxl.view_transform.fast_lift`
+imports it, never the reverse.
 
 Voxel order everywhere: V = Z * Y * X flattened z-major, then y, then x (``Grid.voxel_centres``).
 """
@@ -108,4 +121,88 @@ def sample_depth_literal(depth: torch.Tensor, proj: VoxelProjection) -> torch.Te
 
 def to_voxels(x: torch.Tensor, grid: Grid) -> torch.Tensor:
     """(B, C, V) -> (B, C, Z, Y, X)."""
-    return x.reshape(x.shape[0], x.shape[1], grid.nz, grid.ny, grid.nx)
+    return x.reshape(x.shape[0], x.shape[1], grid.nz, grid.ny, grid.nx)  # V is z-major: (Z, Y, X)
+
+
+def fold_height(voxels: torch.Tensor) -> torch.Tensor:
+    """(B, C', Z, Y, X) -> (B, Z*C', Y, X), channel index ``z * C' + c`` (z-major): the height compression's input."""
+    b, c, z, y, x = voxels.shape
+    return voxels.transpose(1, 2).reshape(b, z * c, y, x)  # (B,C',Z,Y,X) -> (B,Z,C',Y,X) -> (B,Z*C',Y,X)
+
+
+#: the branch kinds of :func:`lift_literal` and :func:`~lxl.view_transform.fast_lift.lift_fast`
+PLAIN, DEPTH_WEIGHTED, OCCUPANCY, FRUSTUM_OCCUPANCY = "plain", "depth", "occupancy", "frustum_occupancy"
+BRANCHES = (PLAIN, DEPTH_WEIGHTED, OCCUPANCY, FRUSTUM_OCCUPANCY)
+
+
+def check_branches(branches: tuple[str, ...]) -> tuple[str, ...]:
+    """Validate a branch list (at most one occupancy branch: there is one ``occupancy`` argument)."""
+    branches = tuple(branches)
+    if not branches or any(k not in BRANCHES for k in branches) or \
+            sum(k in (OCCUPANCY, FRUSTUM_OCCUPANCY) for k in branches) > 1:
+        raise ValueError(f"sampling lift branches {branches}: expected a non-empty tuple drawn from {BRANCHES} "
+                         "with at most one occupancy branch")
+    return branches
+
+
+def lift_literal(grid: Grid, inp, branches: tuple[str, ...], occupancy: torch.Tensor | None = None) -> torch.Tensor:
+    """The sampling family's lift as the formula reads (``grid_sample`` per level; the oracle of the fast path).
+
+    Args:
+        grid: the voxel grid.
+        inp: a :class:`~lxl.view_transform.base.ViewTransformInput` (features; depth when a branch needs it).
+        branches: the branch kinds (module docstring), concatenated over channels in this order.
+        occupancy: (B, Z, Y, X) for an ``"occupancy"`` branch, (B, N, D, h, w) for ``"frustum_occupancy"`` (on any
+            level's frustum: the normalised (u, v, d) of a voxel centre are the same on every level).
+
+    Returns:
+        (B, K*C, Z, Y, X), channel ``k*C + c`` = branch k's channel c, in the features' dtype promoted to float32.
+    """
+    branches = check_branches(branches)
+    proj = project_voxels(grid, inp.img_T_radar, inp.image_shape)
+    want_plain = any(k != DEPTH_WEIGHTED for k in branches)
+    weighted, plain = 0, 0
+    for lvl, fl in enumerate(inp.image_feats):
+        s = sample_features_literal(fl, proj)  # (B, N, C, V)
+        if DEPTH_WEIGHTED in branches:
+            weighted = weighted + s * sample_depth_literal(inp.depth[lvl], proj)[:, :, None]
+        if want_plain:
+            plain = plain + s
+    per_camera = []  # (B, N, C, V) per branch, before the mask and the camera sum
+    for kind in branches:
+        if kind == DEPTH_WEIGHTED:
+            per_camera.append(weighted)
+        elif kind == FRUSTUM_OCCUPANCY:
+            per_camera.append(plain * sample_depth_literal(occupancy.to(plain.dtype), proj)[:, :, None])
+        else:  # plain, and the voxel occupancy (which multiplies after the camera sum)
+            per_camera.append(plain)
+    out = []
+    for kind, f in zip(branches, per_camera):
+        vox = to_voxels((f * proj.mask[:, :, None].to(f.dtype)).sum(1), grid)  # mask, sum cameras -> (B,C,Z,Y,X)
+        if kind == OCCUPANCY:
+            vox = vox * occupancy[:, None].to(vox.dtype)  # (B, Z, Y, X) -> (B, 1, Z, Y, X)
+        out.append(vox)
+    return out[0] if len(out) == 1 else torch.cat(out, dim=1)  # (B, K*C, Z, Y, X)
+
+
+def project_points(points: torch.Tensor, img_T_radar: torch.Tensor, eps: float = 1e-5):
+    """Radar points -> pixel coordinates and camera depth in every camera.
+
+    The maths runs in at least float32 (float64 inputs stay float64, half precision is promoted).
+
+    Args:
+        points: (B, P, F) radar points; columns 0-2 are x, y, z in metres.
+        img_T_radar: (B, N, 4, 4) radar -> ``[u*d, v*d, d, 1]``.
+        eps: points with depth ``d <= eps`` are behind (or on) the camera plane.
+
+    Returns:
+        ``(u, v, d, front)``: (B, N, P) pixel column, pixel row, depth in metres, and the bool ``d > eps``
+        (u and v are finite but meaningless where ``front`` is False).
+    """
+    dtype = torch.promote_types(points.dtype, torch.float32)
+    xyz = points[..., :3].to(dtype)
+    t = img_T_radar.to(device=points.device, dtype=dtype)
+    cam = torch.einsum("bnij,bpj->bnpi", t[..., :3, :3], xyz) + t[..., None, :3, 3]  # (B, N, P, 3)
+    d = cam[..., 2]
+    d_safe = torch.clamp(d, min=eps)
+    return cam[..., 0] / d_safe, cam[..., 1] / d_safe, d, d > eps

@@ -13,7 +13,8 @@ bin) receive nothing and stay zero; that sparsity is what the paper's ablation a
 Two poolings compute the same numbers: :func:`pool_literal` materialises the lifted (B, N, D, h, w, C) tensor
 and scatter-adds it with ``index_add`` (the LSS formula); :func:`pool_fast` is BEVPool-v2 style: the geometry
 (voxel of every frustum point, validity, order sorted by voxel) is computed once per calibration
-(:func:`compute_geometry`, cached by :class:`GeometryCache`), and per frame only one ``embedding_bag`` gathers
+(:func:`batch_geometry`, cached by the view transforms' one :class:`~lxl.view_transform.cache.CalibrationCache`),
+and per frame only one ``embedding_bag`` gathers
 feature rows weighted by their depth probability straight into the (B * Z * Y * X, C) voxel layout.
 
 Input -> output: per level features (B, N, C_I, h_l, w_l) and depth (B, N, D, h_l, w_l) -> (B, out_channels, Y, X)
@@ -27,7 +28,6 @@ interpolation), so voxels that no frustum point reaches stay empty.
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -45,8 +45,7 @@ from lxl.view_transform.base import (
     ViewTransformInput,
     ViewTransformOutput,
 )
-
-IMPLS = ("fast", "literal")
+from lxl.view_transform.cache import CalibrationCache
 
 
 # --- geometry: frustum -> radar points -> voxel index (LSS create_frustum / get_geometry) -----------------------
@@ -237,17 +236,18 @@ def combine_geometry(cameras: Sequence[CameraGeometry], batch_size: int, num_cam
     )
 
 
-def compute_geometry(grid: Grid, img_T_radar: torch.Tensor, level_shapes: Sequence[tuple[int, int]],
-                     strides: Sequence[int]) -> LSSGeometry:
-    """The batch geometry without caching (:class:`GeometryCache` adds the caching).
+def batch_geometry(cache: CalibrationCache, grid: Grid, img_T_radar: torch.Tensor, image_shape: tuple[int, int],
+                   level_shapes: Sequence[tuple[int, int]], strides: Sequence[int]) -> LSSGeometry:
+    """The batch geometry for these calibrations (B, N, 4, 4) and shapes, from ``cache`` (computed only on a miss).
 
-    Args:
-        img_T_radar: (B, N, 4, 4), cameras may differ across the batch.
+    One :class:`CameraGeometry` per camera and setting (grid, image shape, level shapes, strides), so batches with
+    different calibrations, or in a different order, reuse what they share.
     """
-    b, n = img_T_radar.shape[:2]
-    mats = img_T_radar.reshape(b * n, 4, 4)  # (B, N, 4, 4) -> (B*N, 4, 4), camera b * N + n
-    cams = [camera_geometry(grid, t, level_shapes, strides) for t in mats]
-    return combine_geometry(cams, b, n, grid, level_shapes)
+    level_shapes = tuple((int(h), int(w)) for h, w in level_shapes)
+    strides = tuple(int(s) for s in strides)
+    setting = ("lss", grid, tuple(int(s) for s in image_shape), level_shapes, strides)
+    return cache.get(img_T_radar, setting, camera=lambda t: camera_geometry(grid, t, level_shapes, strides),
+                     combine=lambda cams, b, n: combine_geometry(cams, b, n, grid, level_shapes))
 
 
 def pool_fast(image_feats: Sequence[torch.Tensor], depth: Sequence[torch.Tensor], geom: LSSGeometry) -> torch.Tensor:
@@ -258,7 +258,7 @@ def pool_fast(image_feats: Sequence[torch.Tensor], depth: Sequence[torch.Tensor]
     Args:
         image_feats: per level (B, N, C, h_l, w_l).
         depth: per level (B, N, D, h_l, w_l) probabilities.
-        geom: from :func:`compute_geometry` / :class:`GeometryCache` for these shapes and calibrations.
+        geom: from :func:`batch_geometry` for these shapes and calibrations.
 
     Returns:
         (B, C, Z, Y, X) voxels in the features' dtype.
@@ -276,62 +276,6 @@ def pool_fast(image_feats: Sequence[torch.Tensor], depth: Sequence[torch.Tensor]
     z, y, x = geom.grid_shape
     # (B*V, C) -> (B, C, Z, Y, X): row b * V + v with v z-major, as the geometry was built
     return rearrange(out, "(b z y x) c -> b c z y x", b=b, z=z, y=y, x=x)
-
-
-class GeometryCache:
-    """Caches :class:`CameraGeometry` per calibration and the last :class:`LSSGeometry` per batch.
-
-    Keys are the exact float64 values of each camera's ``img_T_radar`` plus the grid, image shape, level shapes,
-    strides and device, so any change recomputes. Per-camera entries (least recently used evicted beyond
-    ``max_cameras``) let batches with different calibrations, or in a different order, reuse what they share.
-    Building the key copies the (B, N, 4, 4) matrices to the CPU (a sync on CUDA; 16 numbers per camera).
-
-    Attributes:
-        camera_builds: how many camera geometries were computed (for tests and benchmarks).
-        batch_builds: how many batch geometries were assembled.
-    """
-
-    def __init__(self, max_cameras: int = 16) -> None:
-        self.max_cameras = int(max_cameras)
-        self._cameras: OrderedDict[tuple, CameraGeometry] = OrderedDict()
-        self._batch_key: tuple | None = None
-        self._batch: LSSGeometry | None = None
-        self.camera_builds = 0
-        self.batch_builds = 0
-
-    def clear(self) -> None:
-        self._cameras.clear()
-        self._batch_key, self._batch = None, None
-
-    def get(self, grid: Grid, img_T_radar: torch.Tensor, image_shape: tuple[int, int],
-            level_shapes: Sequence[tuple[int, int]], strides: Sequence[int]) -> LSSGeometry:
-        """The batch geometry for these calibrations (B, N, 4, 4) and shapes; computed only on a miss."""
-        b, n = img_T_radar.shape[:2]
-        level_shapes = tuple((int(h), int(w)) for h, w in level_shapes)
-        setting = (grid, tuple(int(s) for s in image_shape), level_shapes, tuple(int(s) for s in strides),
-                   str(img_T_radar.device))
-        mats = img_T_radar.detach().to("cpu", torch.float64).reshape(b * n, 16)  # (B*N, 16)
-        cam_keys = tuple(m.numpy().tobytes() for m in mats)
-        key = (setting, b, n, cam_keys)
-        if key == self._batch_key:
-            return self._batch
-        cams = []
-        for ck, t in zip(cam_keys, img_T_radar.reshape(b * n, 4, 4)):  # (B, N, 4, 4) -> (B*N, 4, 4)
-            k = (setting, ck)
-            g = self._cameras.get(k)
-            if g is None:
-                g = camera_geometry(grid, t, level_shapes, strides)
-                self.camera_builds += 1
-                self._cameras[k] = g
-                while len(self._cameras) > self.max_cameras:
-                    self._cameras.popitem(last=False)
-            else:
-                self._cameras.move_to_end(k)
-            cams.append(g)
-        self._batch = combine_geometry(cams, b, n, grid, level_shapes)
-        self._batch_key = key
-        self.batch_builds += 1
-        return self._batch
 
 
 # --- the plugin ----------------------------------------------------------------------------------------------------
@@ -358,7 +302,8 @@ def check_levels(inp: ViewTransformInput, grid: Grid, strides: Sequence[int]) ->
 
 @VIEW_TRANSFORMS.register("lss_splat")
 class LSSSplat(ViewTransform):
-    """LSS depth-based splatting. Args as :class:`ViewTransform`, plus:
+    """LSS depth-based splatting. Args as :class:`ViewTransform`, plus (values in
+    ``conf/view_transform/lss_splat.yaml``):
 
     Args:
         num_convs: convs of the height compression.
@@ -368,21 +313,21 @@ class LSSSplat(ViewTransform):
     """
 
     needs = frozenset({IMAGE_FEATS, DEPTH})
+    impls = ("fast", "literal")
+    summary = "LSS: depth x features lifted along pixel rays, pooled into voxels (BEVPool-v2-style gather)"
+    paper = "Splatting / None (Sec. III-D, IV-D)"
 
-    def __init__(self, grid: Grid, in_channels: int, out_channels: int, strides, num_convs: int = 3,
-                 impl: str = "fast", cache_size: int = 16) -> None:
+    def __init__(self, grid: Grid, in_channels: int, out_channels: int, strides, num_convs: int, impl: str,
+                 cache_size: int) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
-        if impl not in IMPLS:
-            raise ValueError(f"view_transform.impl {impl!r} (conf/view_transform/lss_splat.yaml): "
-                             f"expected one of {IMPLS}")
-        self.impl = impl
+        self.impl = self.select_impl(impl)
         self.compress = HeightCompression(in_channels, grid.nz, out_channels, num_convs)
-        self.geometry_cache = GeometryCache(max_cameras=cache_size)  # plain attribute: not in the state dict
+        self.geometry_cache = CalibrationCache(cache_size)  # plain attribute: not in the state dict
 
     def get_geometry(self, inp: ViewTransformInput) -> LSSGeometry:
         """The (cached) :class:`LSSGeometry` of ``inp``'s calibrations and shapes."""
         shapes = check_levels(inp, self.grid, self.strides)
-        return self.geometry_cache.get(self.grid, inp.img_T_radar, inp.image_shape, shapes, self.strides)
+        return batch_geometry(self.geometry_cache, self.grid, inp.img_T_radar, inp.image_shape, shapes, self.strides)
 
     def splat(self, inp: ViewTransformInput) -> torch.Tensor:
         """Lift and pool every level and camera: (B, C_I, Z, Y, X)."""

@@ -6,10 +6,11 @@ the depth-assisted ``F' = sum_l F_l * D_l`` (as ``depth_sampling``) and the rada
 by the occupancy net (``Sigmoid(Conv1x1 C_P -> Z)``, unsupervised). ``O`` does not depend on the level, so
 ``sum_l (F_l * O) = (sum_l F_l) * O``.
 
-``impl: literal`` is the ``grid_sample`` formula (the oracle); ``impl: fast`` (default) computes both branches in
+``impl: literal`` is the ``grid_sample`` formula (the oracle); ``impl: fast`` computes both branches in
 ONE ``embedding_bag`` over all levels from a look-up table cached per calibration, with per-sample weights
 bilinear x sampled depth probability (branch 0) and bilinear x occupancy (branch 1), written directly in the
-(Z x 2C) channel layout of the height compression (:mod:`lxl.view_transform.fast_lift`); same numbers.
+(Z x 2C) channel layout of the height compression (:mod:`lxl.view_transform.fast_lift`); same numbers. Both come
+from :class:`~lxl.view_transform.fast_lift.SamplingLift` with the branches ``("depth", "occupancy")``.
 
 Input -> output: per level features (B, N, C_I, h_l, w_l), depth (B, N, D, h_l, w_l), occupancy (B, Z, Y, X)
 -> (B, out_channels, Y, X); height compression reads 2 * C_I channels per height bin.
@@ -18,8 +19,6 @@ directly on the radar BEV grid instead of voxelising radar points in the image f
 """
 
 from __future__ import annotations
-
-import torch
 
 from lxl.view_transform.base import (
     DEPTH,
@@ -31,13 +30,14 @@ from lxl.view_transform.base import (
     ViewTransformInput,
     ViewTransformOutput,
 )
-from lxl.view_transform.depth_sampling import depth_weighted_lift, depth_weighted_lift_fast
-from lxl.view_transform.fast_lift import LiftCache, check_impl
+from lxl.view_transform.fast_lift import SamplingLift
+from lxl.view_transform.lift import DEPTH_WEIGHTED, OCCUPANCY
 
 
 @VIEW_TRANSFORMS.register("lxl_occupancy")
 class LXLOccupancy(ViewTransform):
-    """LXL's view transform. Args as :class:`ViewTransform`, plus:
+    """LXL's view transform. Args as :class:`ViewTransform`, plus (values in
+    ``conf/view_transform/lxl_occupancy.yaml``):
 
     Args:
         num_convs: convs of the height compression.
@@ -46,19 +46,17 @@ class LXLOccupancy(ViewTransform):
     """
 
     needs = frozenset({IMAGE_FEATS, DEPTH, RADAR_OCCUPANCY})
+    impls = ("fast", "literal")
+    summary = "LXL: cat(depth-weighted features, features x radar BEV occupancy)"
+    paper = "Sampling / 3D Occupancy Grids (Ours) (Sec. III-D, Fig. 3)"
 
-    def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int = 3, impl: str = "fast",
-                 cache_size: int = 16) -> None:
+    def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int, impl: str,
+                 cache_size: int) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
-        self.impl = check_impl(impl, "lxl_occupancy")
+        self.lifter = SamplingLift(grid, (DEPTH_WEIGHTED, OCCUPANCY), self.select_impl(impl), cache_size)
+        self.impl = self.lifter.impl
         self.compress = HeightCompression(2 * in_channels, grid.nz, out_channels, num_convs)
-        self.lift_cache = LiftCache(max_cameras=cache_size)  # plain attribute: not in the state dict
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
-        if self.impl == "literal":
-            weighted, plain = depth_weighted_lift(self.grid, inp, with_plain=True)  # each (B, C, Z, Y, X)
-            occ = inp.radar_occupancy[:, None].to(plain.dtype)  # (B, Z, Y, X) -> (B, 1, Z, Y, X)
-            vox = torch.cat([weighted, plain * occ], dim=1)  # (B, 2C, Z, Y, X)
-            return ViewTransformOutput(bev=self.compress(vox), voxels=vox)
-        res = depth_weighted_lift_fast(self.lift_cache, self.grid, inp, occupancy=inp.radar_occupancy)
-        return ViewTransformOutput(bev=self.compress(res.folded), voxels=res.voxels)  # voxels (B, 2C, Z, Y, X)
+        res = self.lifter(inp, occupancy=inp.radar_occupancy)  # voxels (B, 2C, Z, Y, X)
+        return ViewTransformOutput(bev=self.compress(res.folded), voxels=res.voxels)

@@ -5,8 +5,9 @@ that pixel and summed over levels: ``F_3D = sum_l F_l(u, v)``. Voxels behind the
 outside the depth range are zero. Then height compression.
 
 Two implementations give the same numbers (``impl``): ``literal`` is one ``grid_sample`` per level
-(:mod:`lxl.view_transform.lift`, the oracle); ``fast`` (default) gathers all levels at once from a look-up table
-cached per calibration (:mod:`lxl.view_transform.fast_lift`), straight into the height compression's layout.
+(:func:`lxl.view_transform.lift.lift_literal`, the oracle); ``fast`` gathers all levels at once from a look-up table
+cached per calibration (:mod:`lxl.view_transform.fast_lift`), straight into the height compression's layout. Both
+come from the family's :class:`~lxl.view_transform.fast_lift.SamplingLift` with the single branch ``"plain"``.
 
 Input -> output: per level (B, N, C_I, h_l, w_l) -> (B, out_channels, Y, X).
 Differs from ``depth_sampling`` by ignoring the predicted depth: every voxel along a pixel ray gets the same
@@ -25,13 +26,13 @@ from lxl.view_transform.base import (
     ViewTransformInput,
     ViewTransformOutput,
 )
-from lxl.view_transform.fast_lift import LiftCache, check_impl, gather_lift, get_lut
-from lxl.view_transform.lift import project_voxels, sample_features_literal, to_voxels
+from lxl.view_transform.fast_lift import SamplingLift
+from lxl.view_transform.lift import PLAIN
 
 
 @VIEW_TRANSFORMS.register("sampling")
 class Sampling(ViewTransform):
-    """Plain sampling. Args as :class:`ViewTransform`, plus:
+    """Plain sampling. Args as :class:`ViewTransform`, plus (values in ``conf/view_transform/sampling.yaml``):
 
     Args:
         num_convs: convs of the height compression.
@@ -40,30 +41,21 @@ class Sampling(ViewTransform):
     """
 
     needs = frozenset({IMAGE_FEATS})
+    impls = ("fast", "literal")
+    summary = "voxel centres projected into every level, bilinear sampling, summed over levels"
+    paper = "Sampling / None (Sec. III-D)"
 
-    def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int = 3, impl: str = "fast",
-                 cache_size: int = 16) -> None:
+    def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int, impl: str,
+                 cache_size: int) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
-        self.impl = check_impl(impl, "sampling")
+        self.lifter = SamplingLift(grid, (PLAIN,), self.select_impl(impl), cache_size)
+        self.impl = self.lifter.impl
         self.compress = HeightCompression(in_channels, grid.nz, out_channels, num_convs)
-        self.lift_cache = LiftCache(max_cameras=cache_size)  # plain attribute: not in the state dict
-
-    def _lift(self, inp: ViewTransformInput) -> tuple[torch.Tensor, torch.Tensor]:
-        """The height compression's input and the (B, C_I, Z, Y, X) voxels (views of one buffer on the fast path)."""
-        if self.impl == "literal":
-            proj = project_voxels(self.grid, inp.img_T_radar, inp.image_shape)
-            f = sum(sample_features_literal(fl, proj) for fl in inp.image_feats)  # (B, N, C, V)
-            f = (f * proj.mask[:, :, None].to(f.dtype)).sum(1)  # mask, then sum over cameras -> (B, C, V)
-            vox = to_voxels(f, self.grid)
-            return vox, vox
-        lut = get_lut(self.lift_cache, self.grid, inp, branches=1)
-        res = gather_lift(inp.image_feats, lut, [None])
-        return res.folded, res.voxels
 
     def lift(self, inp: ViewTransformInput) -> torch.Tensor:
         """(B, C_I, Z, Y, X) masked ``sum_l F_l`` summed over cameras."""
-        return self._lift(inp)[1]
+        return self.lifter(inp).voxels
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
-        x, vox = self._lift(inp)
-        return ViewTransformOutput(bev=self.compress(x), voxels=vox)
+        res = self.lifter(inp)
+        return ViewTransformOutput(bev=self.compress(res.folded), voxels=res.voxels)

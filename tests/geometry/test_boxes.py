@@ -17,10 +17,11 @@ from lxl.geometry import (
     radar_to_camera_boxes,
     wrap_angle,
 )
+from lxl.testing import hand_rig
 
-# A camera looking along radar +x, 1 m above the radar, no rotation error:
-# x_cam = -y_radar, y_cam = -(z_radar - 1), z_cam = x_radar.
-CAM_T_RADAR = np.array([[0.0, -1, 0, 0], [0, 0, -1, 1.0], [1, 0, 0, 0], [0, 0, 0, 1]])
+# The hand rig's camera (lxl.testing.HandRig), looking along radar +x, 1 m above the radar, no rotation error:
+# x_cam = -y_radar, y_cam = -(z_radar - 1), z_cam = x_radar; here with its own intrinsics P2 (1280 x 720, f = 1000).
+CAM_T_RADAR = hand_rig().cam_T_radar.double().numpy()
 P2 = np.array([[1000.0, 0, 640, 0], [0, 1000, 360, 0], [0, 0, 1, 0]])
 
 

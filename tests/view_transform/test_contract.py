@@ -1,25 +1,25 @@
-"""Every registered view transform satisfies the plugin contract (lxl.testing.check_view_transform)."""
+"""Every registered view transform satisfies the plugin contract (lxl.testing.check_view_transform), and the
+contract check catches the plugins that break it."""
 
 import pytest
-from omegaconf import OmegaConf
+import torch
 
 from lxl.api import compose
-from lxl.testing import check_view_transform
+from lxl.testing import check_view_transform, plugin_config
 from lxl.view_transform import VIEW_TRANSFORMS
+from lxl.view_transform.sampling import Sampling
+
+SAMPLING = plugin_config("sampling", num_convs=1)  # the YAML's options of the plugin the broken ones derive from
 
 
 @pytest.mark.parametrize("name", VIEW_TRANSFORMS.names())
 def test_contract(name):
     cfg = compose(["experiment=smoke", f"view_transform={name}"])
-    kwargs = OmegaConf.to_container(cfg.view_transform, resolve=True)
-    kwargs.pop("name")
-    report = check_view_transform(VIEW_TRANSFORMS.get(name), cfg, kwargs)
+    report = check_view_transform(VIEW_TRANSFORMS.get(name), cfg, cfg.view_transform)
     assert report["out_shape"][1] == 6
 
 
 def test_contract_catches_a_plugin_that_mixes_frames():
-    from lxl.view_transform.sampling import Sampling
-
     class Mixer(Sampling):
         def forward(self, inp):
             out = super().forward(inp)
@@ -27,14 +27,40 @@ def test_contract_catches_a_plugin_that_mixes_frames():
             return out
 
     with pytest.raises(AssertionError, match="frame 0 depends on frame 1"):
-        check_view_transform(Mixer, plugin_kwargs={"num_convs": 1})
+        check_view_transform(Mixer, plugin_kwargs=SAMPLING)
 
 
 def test_contract_catches_an_unused_declared_input():
-    from lxl.view_transform.sampling import Sampling
-
     class Liar(Sampling):
         needs = frozenset({"image_feats", "depth"})
 
     with pytest.raises(AssertionError, match="declares 'depth' but no gradient reaches it"):
-        check_view_transform(Liar, plugin_kwargs={"num_convs": 1})
+        check_view_transform(Liar, plugin_kwargs=SAMPLING)
+
+
+def test_contract_catches_implementations_that_disagree():
+    class Drift(Sampling):
+        def forward(self, inp):
+            out = super().forward(inp)
+            if self.impl == "literal":
+                out.bev = out.bev * (1 + 1e-6)  # an oracle that is not the same numbers
+            return out
+
+    with pytest.raises(AssertionError, match="impl 'literal' differs from 'fast'"):
+        check_view_transform(Drift, plugin_kwargs=SAMPLING)
+
+
+def test_contract_catches_a_compress_that_is_not_a_height_compression():
+    class Squash(Sampling):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.compress = torch.nn.Identity()
+
+    with pytest.raises(AssertionError, match="`compress` must be a HeightCompression or None"):
+        check_view_transform(Squash, plugin_kwargs=SAMPLING)
+
+
+def test_contract_catches_unknown_and_missing_options():
+    misspelt = {**{k: v for k, v in SAMPLING.items() if k != "num_convs"}, "num_conv": 1}
+    with pytest.raises(AssertionError, match=r"options \['num_conv'\] are not constructor arguments and \['num_convs"):
+        check_view_transform(Sampling, plugin_kwargs=misspelt)

@@ -5,25 +5,19 @@ import math
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
-import lxl.view_transform.crn_occupancy  # noqa: F401  (registers "crn_occupancy")
 from lxl.api import build_model, compose
-from lxl.geometry.grid import Grid
-from lxl.testing import check_view_transform, make_batch, make_view_transform_input
+from lxl.testing import check_view_transform, hand_rig, make_batch, make_view_transform_input, plugin_from_yaml
 from lxl.view_transform import VIEW_TRANSFORMS, ViewTransformInput
 from lxl.view_transform.crn_occupancy import CRNOccupancy, voxelize_frustum
 from lxl.view_transform.lift import project_voxels
 
-# The hand calibration of test_sampling_family: camera 1 m above the radar looking along +x
+# The hand calibration (lxl.testing.HandRig): camera 1 m above the radar looking along +x
 # (x_cam = -y, y_cam = 1 - z, z_cam = x), f = 200 px, principal point (128, 64), image 256 x 128.
 # So u = 128 + 200 * (-y) / x, v = 64 + 200 * (1 - z) / x, d = x.
-CAM_T_RADAR = torch.tensor([[0.0, -1, 0, 0], [0, 0, -1, 1.0], [1, 0, 0, 0], [0, 0, 0, 1]])
-K = torch.tensor([[200.0, 0, 128, 0], [0, 200, 64, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-IMG_T_RADAR = (K @ CAM_T_RADAR)[None, None]  # (B=1, N=1, 4, 4)
-IMAGE_HW = (128, 256)
-GRID = Grid(pcr=(0.0, -6.4, -2.0, 25.6, 6.4, 2.0), pillar_size=(0.4, 0.4), bev_stride=2, z_bins=4,
-            depth_bins=30, max_depth=30.0)  # 32 x 16 BEV of 0.8 m, 4 height bins, 30 depth bins of 1 m
+# 32 x 16 BEV of 0.8 m, 4 height bins, 30 depth bins of 1 m.
+RIG = hand_rig()
+IMG_T_RADAR, IMAGE_HW, GRID = RIG.img_T_radar, RIG.image_hw, RIG.grid
 FEATURES = ("x", "y", "z", "rcs", "v_r")
 
 
@@ -96,9 +90,8 @@ def _inputs(b=1, c=6, strides=(8, 16), seed=0):
 
 def test_occupancy_of_ones_reproduces_lxl_occupancy_with_ones():
     inp = _inputs()
-    kw = dict(grid=GRID, in_channels=6, out_channels=8, strides=(8, 16))
-    vt = CRNOccupancy(**kw, point_features=FEATURES)
-    lxl = VIEW_TRANSFORMS.build("lxl_occupancy", **kw)
+    vt = plugin_from_yaml("crn_occupancy", GRID, 6, (8, 16), out_channels=8, point_features=FEATURES)
+    lxl = plugin_from_yaml("lxl_occupancy", GRID, 6, (8, 16), out_channels=8)
     ref = lxl(ViewTransformInput(**{**inp.__dict__, "radar_occupancy": torch.ones(1, GRID.nz, GRID.ny, GRID.nx)}))
     ones = torch.ones(1, 1, GRID.depth_bins, 128 // 16, 256 // 16)
     vox = vt.lift(inp, ones)  # (1, 12, Z, Y, X)
@@ -120,7 +113,7 @@ def test_occupancy_of_ones_reproduces_lxl_occupancy_with_ones():
 def test_gradients_reach_the_3d_convs_and_the_prior_is_low():
     cfg = compose(["experiment=smoke"])
     inp, grid = make_view_transform_input(cfg, in_channels=4)
-    vt = CRNOccupancy(grid, 4, 6, (8, 16, 32), num_convs=1)
+    vt = plugin_from_yaml("crn_occupancy", grid, 4, (8, 16, 32), cfg, out_channels=6, num_convs=1)
     assert float(vt.occupancy_net.out.bias.detach()) == pytest.approx(-4.595, abs=1e-3)
     vt(inp).bev.square().mean().backward()
     convs = [m for m in vt.occupancy_net.modules() if isinstance(m, torch.nn.Conv3d)]
@@ -132,7 +125,7 @@ def test_gradients_reach_the_3d_convs_and_the_prior_is_low():
 def test_zero_point_frames_are_finite():
     cfg = compose(["experiment=smoke"])
     inp, grid = make_view_transform_input(cfg, in_channels=4)
-    vt = CRNOccupancy(grid, 4, 6, (8, 16, 32), num_convs=1).eval()
+    vt = plugin_from_yaml("crn_occupancy", grid, 4, (8, 16, 32), cfg, out_channels=6, num_convs=1).eval()
     empty = ViewTransformInput(**{**inp.__dict__, "radar_points_mask": torch.zeros_like(inp.radar_points_mask)})
     cells = vt.voxelize(empty)
     assert cells.shape == (2, 1, 6, grid.depth_bins, 10, 16) and float(cells.abs().sum()) == 0
@@ -145,20 +138,21 @@ def test_zero_point_frames_are_finite():
 
 def test_contract_with_the_yaml_options():
     cfg = compose(["experiment=smoke", "view_transform=crn_occupancy"])
-    kwargs = OmegaConf.to_container(cfg.view_transform, resolve=True)
+    kwargs = dict(cfg.view_transform)
     assert kwargs.pop("name") == "crn_occupancy" and kwargs["frustum_level"] == 1
-    assert kwargs["point_features"] == list(cfg.dataset.features)
-    report = check_view_transform(VIEW_TRANSFORMS.get("crn_occupancy"), cfg, kwargs)
+    assert list(kwargs["point_features"]) == list(cfg.dataset.features)
+    report = check_view_transform(VIEW_TRANSFORMS.get("crn_occupancy"), cfg, cfg.view_transform)
     assert report["out_shape"] == (2, 6, 40, 40)
 
 
 def test_wrong_point_columns_fail_loudly():
     inp = _inputs()
-    vt = CRNOccupancy(GRID, 6, 8, (8, 16))  # default: VoD's 7 columns
+    vod = ["x", "y", "z", "rcs", "v_r", "v_r_comp", "time"]
+    vt = plugin_from_yaml("crn_occupancy", GRID, 6, (8, 16), out_channels=8, point_features=vod)  # VoD's 7 columns
     with pytest.raises(ValueError, match="point_features"):
         vt(inp)
     with pytest.raises(ValueError, match="frustum_level"):
-        CRNOccupancy(GRID, 6, 8, (8, 16), frustum_level=2)
+        plugin_from_yaml("crn_occupancy", GRID, 6, (8, 16), out_channels=8, point_features=vod, frustum_level=2)
 
 
 def test_model_trains_a_step():

@@ -5,13 +5,12 @@ import math
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
 from lxl.api import build_model, compose
 from lxl.geometry.grid import Grid
-from lxl.testing import check_view_transform, make_batch, make_view_transform_input
+from lxl.testing import check_view_transform, hand_rig, make_batch, make_view_transform_input, plugin_from_yaml
 from lxl.view_transform import VIEW_TRANSFORMS, ViewTransformInput
-from lxl.view_transform.depth_supervised import (  # importing registers "depth_supervised"
+from lxl.view_transform.depth_supervised import (
     DepthSupervised,
     depth_bce,
     downsample_min_depth,
@@ -19,16 +18,12 @@ from lxl.view_transform.depth_supervised import (  # importing registers "depth_
     radar_depth_targets,
 )
 
-# The hand calibration of test_sampling_family: camera 1 m above the radar looking along +x
+# The hand calibration (lxl.testing.HandRig): camera 1 m above the radar looking along +x
 # (x_cam = -y, y_cam = 1 - z, z_cam = x), f = 200 px, principal point (128, 64), image 256 x 128.
 # So u = 128 + 200 * (-y) / x, v = 64 + 200 * (1 - z) / x, d = x.
-CAM_T_RADAR = torch.tensor([[0.0, -1, 0, 0], [0, 0, -1, 1.0], [1, 0, 0, 0], [0, 0, 0, 1]])
-K = torch.tensor([[200.0, 0, 128, 0], [0, 200, 64, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-IMG_T_RADAR = (K @ CAM_T_RADAR)[None, None]  # (B=1, N=1, 4, 4)
-IMAGE_HW = (128, 256)
 # 15 depth bins of 2 m over [0, 30): bin = floor(d / 2)
-GRID = Grid(pcr=(0.0, -6.4, -2.0, 25.6, 6.4, 2.0), pillar_size=(0.4, 0.4), bev_stride=2, z_bins=4,
-            depth_bins=15, max_depth=30.0)
+RIG = hand_rig(depth_bins=15)
+CAM_T_RADAR, IMG_T_RADAR, IMAGE_HW, GRID = RIG.cam_T_radar, RIG.img_T_radar, RIG.image_hw, RIG.grid
 
 
 def point_at(u: float, v: float, d: float) -> list[float]:
@@ -118,7 +113,8 @@ def test_pixel_map_equals_a_naive_loop_on_random_points():
 
 # --- the loss ------------------------------------------------------------------------------------------------
 SMALL_K = torch.tensor([[16.0, 0, 16, 0], [0, 16, 8, 0], [0, 0, 1, 0], [0, 0, 0, 1]])  # 32 x 16 image, f = 16
-SMALL_GRID = Grid(pcr=(0.0, -6.4, -2.0, 25.6, 6.4, 2.0), pillar_size=(0.4, 0.4), depth_bins=3, max_depth=30.0)
+SMALL_GRID = Grid(pcr=(0.0, -6.4, -2.0, 25.6, 6.4, 2.0), pillar_size=(0.4, 0.4), bev_stride=2, z_bins=5, depth_bins=3,
+                  max_depth=30.0)
 
 
 def tiny_input(probs, points, mask):
@@ -138,7 +134,7 @@ def test_loss_equals_a_hand_computed_bce():
     # A at (u, v) = (20.5, 4.5), d = 15 -> cell (0, 2), bin 1; B at (3.5, 12.5), d = 25 -> cell (1, 0), bin 2
     pts = [small_point(20.5, 4.5, 15.0), small_point(3.5, 12.5, 25.0)]
     probs = torch.softmax(torch.randn(1, 1, 3, 2, 4, generator=torch.Generator().manual_seed(1)), dim=2)
-    vt = DepthSupervised(SMALL_GRID, 1, 4, (8,), num_convs=1)
+    vt = plugin_from_yaml("depth_supervised", SMALL_GRID, 1, (8,), out_channels=4, num_convs=1)
     loss = vt.depth_loss(tiny_input(probs, pts, [True, True]))
     pa, pb = probs[0, 0, :, 0, 2].tolist(), probs[0, 0, :, 1, 0].tolist()
     bce_a = -(math.log(1 - pa[0]) + math.log(pa[1]) + math.log(1 - pa[2]))
@@ -150,7 +146,7 @@ def test_loss_is_zero_safe_and_frames_without_points_add_nothing():
     pts = [small_point(20.5, 4.5, 15.0), small_point(3.5, 12.5, 25.0)]
     logits = torch.randn(2, 1, 3, 2, 4, generator=torch.Generator().manual_seed(2), requires_grad=True)
     probs = torch.softmax(logits, dim=2)
-    vt = DepthSupervised(SMALL_GRID, 1, 4, (8,), num_convs=1)
+    vt = plugin_from_yaml("depth_supervised", SMALL_GRID, 1, (8,), out_channels=4, num_convs=1)
     one = vt.depth_loss(tiny_input(probs[:1], pts, [True, True]))
     # frame 1 has no real points: the loss is frame 0's (normalised by frame 0's two target pixels)
     two = vt.depth_loss(tiny_input(probs, pts + pts, [True, True, False, False]))
@@ -164,9 +160,9 @@ def test_loss_is_zero_safe_and_frames_without_points_add_nothing():
 def test_loss_weight_and_gradient_reach_the_depth_logits_only_where_targets_are():
     cfg = compose(["experiment=smoke", "view_transform=depth_supervised"])
     inp, grid = make_view_transform_input(cfg, in_channels=4)
-    kw = dict(grid=grid, in_channels=4, out_channels=6, strides=(8, 16, 32), num_convs=1)
-    plain = DepthSupervised(**kw, depth_loss_weight=1.0).depth_loss(inp)
-    weighted = DepthSupervised(**kw).depth_loss(inp)
+    kw = dict(grid=grid, in_channels=4, strides=(8, 16, 32), out_channels=6, num_convs=1)
+    plain = plugin_from_yaml("depth_supervised", **kw, depth_loss_weight=1.0).depth_loss(inp)
+    weighted = plugin_from_yaml("depth_supervised", **kw).depth_loss(inp)  # the YAML's weight
     assert float(plain.detach()) > 0
     torch.testing.assert_close(weighted, 3.0 * plain)
     levels = radar_depth_targets(inp.radar_points, inp.radar_points_mask, inp.img_T_radar, inp.image_shape,
@@ -182,9 +178,9 @@ def test_loss_weight_and_gradient_reach_the_depth_logits_only_where_targets_are(
 def test_bev_equals_depth_sampling_for_the_same_weights():
     cfg = compose(["experiment=smoke"])
     inp, grid = make_view_transform_input(cfg, in_channels=4)
-    kw = dict(grid=grid, in_channels=4, out_channels=6, strides=(8, 16, 32), num_convs=2)
-    ref = VIEW_TRANSFORMS.build("depth_sampling", **kw).eval()
-    vt = VIEW_TRANSFORMS.build("depth_supervised", **kw).eval()
+    kw = dict(grid=grid, in_channels=4, strides=(8, 16, 32), out_channels=6, num_convs=2)
+    ref = plugin_from_yaml("depth_sampling", **kw).eval()
+    vt = plugin_from_yaml("depth_supervised", **kw).eval()
     vt.load_state_dict(ref.state_dict())
     with torch.no_grad():
         a, b = ref(inp), vt(inp)
@@ -195,9 +191,8 @@ def test_bev_equals_depth_sampling_for_the_same_weights():
 
 def test_contract_with_the_yaml_options():
     cfg = compose(["experiment=smoke", "view_transform=depth_supervised"])
-    kwargs = OmegaConf.to_container(cfg.view_transform, resolve=True)
-    assert kwargs.pop("name") == "depth_supervised" and kwargs["depth_loss_weight"] == 3.0
-    report = check_view_transform(VIEW_TRANSFORMS.get("depth_supervised"), cfg, kwargs)
+    assert cfg.view_transform.name == "depth_supervised" and cfg.view_transform.depth_loss_weight == 3.0
+    report = check_view_transform(VIEW_TRANSFORMS.get("depth_supervised"), cfg, cfg.view_transform)
     assert report["aux_losses"] == ["vt/depth"] and report["out_shape"] == (2, 6, 40, 40)
 
 

@@ -12,24 +12,25 @@ import dataclasses
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
 from lxl.api import build_grid, compose
-from lxl.geometry.grid import Grid
-from lxl.testing import make_view_transform_input
-from lxl.view_transform import VIEW_TRANSFORMS, HeightCompression, ViewTransformInput
-from lxl.view_transform.fast_lift import LiftCache, gather_lift, get_lut, sample_volumes
+from lxl.testing import hand_rig, make_view_transform_input, plugin_from_yaml
+from lxl.view_transform import VIEW_TRANSFORMS, HeightCompression, ViewTransformInput, builtin_names
+from lxl.view_transform.cache import CalibrationCache
+from lxl.view_transform.fast_lift import SamplingLift, batch_lut, gather_lift, get_lut, sample_volumes
 from lxl.view_transform.lift import project_voxels, sample_depth_literal
 
 SMOKE = ["experiment=smoke"]
 # The sampling-family test camera: 1 m above the radar looking along +x, f = 200 px, principal point (128, 64).
-CAM_T_RADAR = torch.tensor([[0.0, -1, 0, 0], [0, 0, -1, 1.0], [1, 0, 0, 0], [0, 0, 0, 1]])
-K = torch.tensor([[200.0, 0, 128, 0], [0, 200, 64, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-IMG_T_RADAR = (K @ CAM_T_RADAR)[None, None]  # (B=1, N=1, 4, 4)
-IMAGE_HW = (128, 256)
-GRID = Grid(pcr=(0.0, -6.4, -2.0, 25.6, 6.4, 2.0), pillar_size=(0.4, 0.4), bev_stride=2, z_bins=4,
-            depth_bins=30, max_depth=30.0)
-SAMPLING_FAMILY = ["sampling", "depth_sampling", "depth_supervised", "crn_occupancy", "lxl_occupancy"]
+RIG = hand_rig()
+IMG_T_RADAR, IMAGE_HW, GRID = RIG.img_T_radar, RIG.image_hw, RIG.grid
+# the plugins holding the family's composed lift (SamplingLift); not a hand-kept list: derived from the registry
+SAMPLING_FAMILY = [n for n in builtin_names() if isinstance(
+    getattr(plugin_from_yaml(n, GRID, 4, (8, 16, 32), compose(SMOKE)), "lifter", None), SamplingLift)]
+
+
+def test_the_sampling_family_is_the_five_sampling_plugins():
+    assert SAMPLING_FAMILY == ["crn_occupancy", "depth_sampling", "depth_supervised", "lxl_occupancy", "sampling"]
 
 
 def _max_rel_err(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -39,16 +40,12 @@ def _max_rel_err(a: torch.Tensor, b: torch.Tensor) -> float:
 
 
 def _build_pair(overrides: list[str], name: str, in_channels: int, out_channels: int = 8):
-    """The plugin with ``impl: fast`` and ``impl: literal`` (from its Hydra config) and identical weights."""
+    """The plugin with ``impl: fast`` and ``impl: literal`` (its YAML, ``overrides``' grid) and identical weights."""
     cfg = compose(overrides + [f"view_transform={name}"])
-    kwargs = OmegaConf.to_container(cfg.view_transform, resolve=True)
-    kwargs.pop("name")
     grid = build_grid(cfg)
     torch.manual_seed(0)
-    fast = VIEW_TRANSFORMS.get(name)(grid=grid, in_channels=in_channels, out_channels=out_channels,
-                                     strides=(8, 16, 32), **{**kwargs, "impl": "fast"})
-    literal = VIEW_TRANSFORMS.get(name)(grid=grid, in_channels=in_channels, out_channels=out_channels,
-                                        strides=(8, 16, 32), **{**kwargs, "impl": "literal"})
+    fast = plugin_from_yaml(name, grid, in_channels, (8, 16, 32), cfg, out_channels=out_channels, impl="fast")
+    literal = plugin_from_yaml(name, grid, in_channels, (8, 16, 32), cfg, out_channels=out_channels, impl="literal")
     literal.load_state_dict(fast.state_dict())
     return fast, literal
 
@@ -146,7 +143,7 @@ def test_several_cameras_sum_like_the_literal_formula():
     a, b = _leaves(inp2), _leaves(inp2)
     out_f, grads_f = _run(fast, a)
     out_l, grads_l = _run(literal, b)
-    assert fast.lift_cache.camera_builds == 2  # both frames share the calibrations: one LUT per distinct camera
+    assert fast.lifter.cache.camera_builds == 2  # both frames share the calibrations: one LUT per distinct camera
     assert _max_rel_err(out_f.voxels, out_l.voxels) < 1e-5
     for gf, gl in zip(grads_f, grads_l):
         assert _max_rel_err(gf, gl) < 1e-5
@@ -164,8 +161,7 @@ def test_hand_calibration_with_voxels_on_the_image_border():
     outs = {}
     for impl in ("fast", "literal"):
         torch.manual_seed(0)
-        vt = VIEW_TRANSFORMS.build("lxl_occupancy", grid=GRID, in_channels=3, out_channels=4, strides=(8, 16),
-                                   impl=impl)
+        vt = plugin_from_yaml("lxl_occupancy", GRID, 3, (8, 16), out_channels=4, impl=impl)
         outs[impl] = vt(inp).voxels
     assert _max_rel_err(outs["fast"], outs["literal"]) < 1e-6
     proj = project_voxels(GRID, IMG_T_RADAR, IMAGE_HW)
@@ -180,7 +176,7 @@ def test_lut_is_built_once_per_calibration_and_rebuilt_on_change():
     with torch.no_grad():
         for _ in range(3):
             fast(inp)
-    cache = fast.lift_cache
+    cache = fast.lifter.cache
     assert (cache.camera_builds, cache.batch_builds) == (1, 1)  # two frames, one calibration, three calls
     moved = inp.img_T_radar.clone()
     moved[0, 0, 1, 3] += 1e-3  # a tiny change of frame 0's calibration is a new calibration
@@ -199,19 +195,19 @@ def test_lut_is_built_once_per_calibration_and_rebuilt_on_change():
 
 def test_lut_key_holds_shapes_and_precision():
     inp, grid = make_view_transform_input(compose(SMOKE), in_channels=4, batch_size=1)
-    cache = LiftCache()
+    cache = CalibrationCache(16)
     shapes = [tuple(f.shape[-2:]) for f in inp.image_feats]
-    a = cache.get(grid, inp.img_T_radar, inp.image_shape, shapes)
-    assert cache.get(grid, inp.img_T_radar, inp.image_shape, shapes) is a
-    cache.get(grid, inp.img_T_radar, inp.image_shape, shapes, dtype=torch.float64)
-    cache.get(grid, inp.img_T_radar, (inp.image_shape[0] + 32, inp.image_shape[1]), shapes)
-    cache.get(grid, inp.img_T_radar, inp.image_shape, shapes, branches=2)  # same cameras, another batch layout
+    a = batch_lut(cache, grid, inp.img_T_radar, inp.image_shape, shapes)
+    assert batch_lut(cache, grid, inp.img_T_radar, inp.image_shape, shapes) is a
+    batch_lut(cache, grid, inp.img_T_radar, inp.image_shape, shapes, dtype=torch.float64)
+    batch_lut(cache, grid, inp.img_T_radar, (inp.image_shape[0] + 32, inp.image_shape[1]), shapes)
+    batch_lut(cache, grid, inp.img_T_radar, inp.image_shape, shapes, branches=2)  # same cameras, another layout
     assert cache.camera_builds == 3 and cache.batch_builds == 4
 
 
 def test_lut_matches_the_literal_depth_sampling_and_drops_masked_voxels():
     inp, grid = make_view_transform_input(compose(["experiment=small"]), in_channels=4, batch_size=1)
-    lut = get_lut(LiftCache(), grid, inp, branches=1)
+    lut = get_lut(CalibrationCache(16), grid, inp, branches=1)
     proj = project_voxels(grid, inp.img_T_radar, inp.image_shape)
     assert lut.num_voxels == int(proj.mask.sum())  # exactly the voxels the literal mask keeps
     with torch.no_grad():
@@ -225,7 +221,7 @@ def test_lut_matches_the_literal_depth_sampling_and_drops_masked_voxels():
 def test_fast_output_is_the_height_compression_layout():
     """``folded`` is ``HeightCompression.fold(voxels)`` (channel z * C' + c) without a copy, channels_last."""
     inp, grid = make_view_transform_input(compose(SMOKE), in_channels=5, batch_size=2)
-    lut = get_lut(LiftCache(), grid, inp, branches=2)
+    lut = get_lut(CalibrationCache(16), grid, inp, branches=2)
     with torch.no_grad():
         res = gather_lift(inp.image_feats, lut, [sample_volumes(inp.depth, lut), None])
     assert res.voxels.shape == (2, 10, grid.nz, grid.ny, grid.nx)
@@ -269,15 +265,21 @@ def test_autocast_bf16_runs_and_stays_close(name):
     assert _max_rel_err(ref["fast"], ref["literal"]) < 1e-5
 
 
-@pytest.mark.parametrize("name", SAMPLING_FAMILY)
+@pytest.mark.parametrize("name", builtin_names())
 def test_impl_option_is_validated_and_names_the_config_file(name):
-    with pytest.raises(ValueError, match=rf"conf/view_transform/{name}.yaml"):
-        VIEW_TRANSFORMS.build(name, grid=GRID, in_channels=4, out_channels=4, strides=(8,), impl="fastest")
+    if not VIEW_TRANSFORMS.get(name).impls:
+        pytest.skip(f"{name} has one implementation")
+    with pytest.raises(ValueError, match=rf"view_transform.impl: expected one of fast, literal, got 'fastest'; "
+                                         rf"set in conf/view_transform/{name}.yaml"):
+        plugin_from_yaml(name, GRID, 4, (8, 16), compose(SMOKE), impl="fastest")
 
 
-def test_every_sampling_plugin_config_defaults_to_fast():
-    for name in SAMPLING_FAMILY + ["lss_splat"]:
-        assert compose(["experiment=smoke", f"view_transform={name}"]).view_transform.impl == "fast"
+@pytest.mark.parametrize("name", builtin_names())
+def test_every_plugin_config_selects_its_production_impl(name):
+    impls = VIEW_TRANSFORMS.get(name).impls
+    assert impls == ("fast", "literal") or name not in SAMPLING_FAMILY + ["lss_splat"]
+    node = compose(["experiment=smoke", f"view_transform={name}"]).view_transform
+    assert node.get("impl") == (impls[0] if impls else None)
 
 
 def test_deepcopy_starts_with_an_empty_cache():
@@ -285,7 +287,7 @@ def test_deepcopy_starts_with_an_empty_cache():
     inp, _ = make_view_transform_input(compose(SMOKE), in_channels=4, batch_size=1)
     with torch.no_grad():
         fast(inp)
-    assert copy.deepcopy(fast).lift_cache.camera_builds == 0
+    assert copy.deepcopy(fast).lifter.cache.camera_builds == 0
 
 
 # --- LSS pooling at the paper config -------------------------------------------------------------------------------
@@ -296,7 +298,7 @@ def test_lss_fast_pooling_equals_literal_at_the_paper_config():
     inp, grid = make_view_transform_input(cfg, in_channels=64, batch_size=1)
     shapes = [tuple(f.shape[-2:]) for f in inp.image_feats]
     with torch.no_grad():
-        geom = lss.GeometryCache().get(grid, inp.img_T_radar, inp.image_shape, shapes, (8, 16, 32))
+        geom = lss.batch_geometry(CalibrationCache(16), grid, inp.img_T_radar, inp.image_shape, shapes, (8, 16, 32))
         fast = lss.pool_fast(inp.image_feats, inp.depth, geom)
         lit = lss.pool_literal(grid, inp.image_feats, inp.depth, inp.img_T_radar, (8, 16, 32))
     assert _max_rel_err(fast, lit) < 1e-5

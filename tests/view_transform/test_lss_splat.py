@@ -8,24 +8,20 @@ import math
 import numpy as np
 import pytest
 import torch
-from omegaconf import OmegaConf
 
-import lxl.view_transform.lss_splat as lss  # registers "lss_splat" (before the lead adds it to __init__)
+import lxl.view_transform.lss_splat as lss
 from lxl.api import build_grid, build_model, compose
 from lxl.geometry.grid import Grid
-from lxl.testing import check_view_transform, make_batch, make_view_transform_input
+from lxl.testing import check_view_transform, hand_rig, make_batch, make_view_transform_input, plugin_from_yaml
 from lxl.view_transform import VIEW_TRANSFORMS, ViewTransformInput
-from lxl.view_transform.depth_sampling import depth_weighted_lift
-from lxl.view_transform.lift import project_voxels
+from lxl.view_transform.lift import lift_literal, project_voxels
 
-# The sampling family's hand calibration: camera 1 m above the radar looking along +x
-# (x_cam = -y, y_cam = -(z - 1), z_cam = x), f = 200 px, principal point (128, 64) in a 256 x 128 image.
-CAM_T_RADAR = torch.tensor([[0.0, -1, 0, 0], [0, 0, -1, 1.0], [1, 0, 0, 0], [0, 0, 0, 1]])
-K = torch.tensor([[200.0, 0, 128, 0], [0, 200, 64, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-IMG_T_RADAR = (K @ CAM_T_RADAR)[None, None]  # (B=1, N=1, 4, 4)
-IMAGE_HW = (128, 256)
-GRID = Grid(pcr=(0.0, -6.4, -2.0, 25.6, 6.4, 2.0), pillar_size=(0.4, 0.4), bev_stride=2, z_bins=4,
-            depth_bins=30, max_depth=30.0)  # 32 x 16 BEV of 0.8 m, 4 height bins of 1 m, 30 depth bins of 1 m
+# The sampling family's hand calibration (lxl.testing.HandRig): camera 1 m above the radar looking along +x
+# (x_cam = -y, y_cam = -(z - 1), z_cam = x), f = 200 px, principal point (128, 64) in a 256 x 128 image;
+# 32 x 16 BEV of 0.8 m, 4 height bins of 1 m, 30 depth bins of 1 m.
+RIG = hand_rig()
+IMG_T_RADAR, IMAGE_HW, GRID = RIG.img_T_radar, RIG.image_hw, RIG.grid
+IMPLS = lss.LSSSplat.impls
 
 # A grid of 1 m voxels whose x centres (i + 0.5) coincide with the depth-bin centres (k + 0.5), and a camera
 # whose optical axis runs through the voxel centres y = 0.5, z = 0.5 (x_cam = -(y - 0.5), y_cam = -(z - 0.5),
@@ -43,8 +39,7 @@ def _inp(feats, depth, img_T_radar=IMG_T_RADAR, image_shape=IMAGE_HW):
 
 
 def _build(grid, impl="fast", strides=(8,), c=1):
-    return VIEW_TRANSFORMS.build("lss_splat", grid=grid, in_channels=c, out_channels=4, strides=strides,
-                                 num_convs=1, impl=impl)
+    return plugin_from_yaml("lss_splat", grid, c, strides, out_channels=4, num_convs=1, impl=impl)
 
 
 def _max_rel_err(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -65,7 +60,7 @@ def test_frustum_point_by_hand():
     assert bool(valid) and int(flat) == (1 * GRID.ny + 9) * GRID.nx + 11
 
 
-@pytest.mark.parametrize("impl", lss.IMPLS)
+@pytest.mark.parametrize("impl", IMPLS)
 @pytest.mark.parametrize("bins, expected", [
     ({9: 1.0}, {(1, 9, 11): 1.0}),
     # bin 20 (20.5 m): radar (20.5, 2.05, -1.87) -> ix = floor(25.6) = 25, iy = floor(10.56) = 10, iz = floor(0.13) = 0
@@ -178,9 +173,8 @@ def test_fast_equals_literal_at_the_small_experiment():
     t = inp.img_T_radar.clone()
     t[1, 0, 0] *= 1.05  # frame 1 gets another calibration (fx, skew and cx scaled)
     inp = dataclasses.replace(inp, img_T_radar=t)
-    kw = dict(grid=grid, in_channels=8, out_channels=8, strides=(8, 16, 32), num_convs=1)
-    fast = VIEW_TRANSFORMS.build("lss_splat", impl="fast", **kw).splat(inp)
-    literal = VIEW_TRANSFORMS.build("lss_splat", impl="literal", **kw).splat(inp)
+    fast = _build(grid, "fast", (8, 16, 32), c=8).splat(inp)
+    literal = _build(grid, "literal", (8, 16, 32), c=8).splat(inp)
     assert (fast[0] != 0).any() and (fast[1] != 0).any()
     assert not torch.equal(fast[0] != 0, fast[1] != 0)  # the two calibrations reach different voxels
     assert _max_rel_err(fast, literal) <= 1e-5
@@ -193,7 +187,7 @@ def test_fast_equals_literal_at_the_small_experiment():
 
 
 # --- agreement with depth_sampling ---------------------------------------------------------------------------------
-@pytest.mark.parametrize("impl", lss.IMPLS)
+@pytest.mark.parametrize("impl", IMPLS)
 def test_one_hot_depth_agrees_with_depth_sampling_on_the_ray(impl):
     """With one lit feature cell and a one-hot depth at bin k, splatting and sampling agree on the ray's voxel.
 
@@ -220,8 +214,7 @@ def test_one_hot_depth_agrees_with_depth_sampling_on_the_ray(impl):
         depth[:, :, k] = 1.0  # one-hot at bin k everywhere, so the depth interpolation only acts along d
         inp = _inp([feats], [depth], AXIS_IMG_T_RADAR)
         splat = vt.splat(inp)[0, 0]  # (Z, Y, X)
-        samp, _ = depth_weighted_lift(GRID_1M, inp)
-        samp = samp[0, 0]
+        samp = lift_literal(GRID_1M, inp, ("depth",))[0, 0]
         want = torch.zeros_like(splat)
         want[2, 8, k] = 1.0
         torch.testing.assert_close(splat, want)  # exactly the ray voxel
@@ -235,7 +228,7 @@ def test_one_hot_depth_agrees_with_depth_sampling_on_the_ray(impl):
 
 
 # --- empty far cells -----------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("impl", lss.IMPLS)
+@pytest.mark.parametrize("impl", IMPLS)
 def test_far_cells_beyond_the_last_ray_stay_zero(impl):
     """Uniform depth, all-ones features, one stride-32 level: splatting leaves (i) every cell beyond the last
     depth-bin centre (x >= 30 m, 29.5 m being the farthest point) and (ii) most in-view far cells between the
@@ -246,7 +239,7 @@ def test_far_cells_beyond_the_last_ray_stay_zero(impl):
     depth = torch.full((1, 1, GRID_1M.depth_bins, h, w), 1 / GRID_1M.depth_bins)
     inp = _inp([feats], [depth], AXIS_IMG_T_RADAR)
     splat = _build(GRID_1M, impl, strides=(32,)).splat(inp)[0, 0].sum(0)  # (Y, X) BEV occupancy of the splat
-    samp = depth_weighted_lift(GRID_1M, inp)[0][0, 0].sum(0)  # (Y, X)
+    samp = lift_literal(GRID_1M, inp, ("depth",))[0, 0].sum(0)  # (Y, X)
     assert torch.all(splat[:, 30:] == 0)
     in_view = samp > 0
     assert in_view[:, :30].any(0).all()  # every x column up to 30 m has cells in view
@@ -260,8 +253,7 @@ def test_far_cells_beyond_the_last_ray_stay_zero(impl):
 def test_geometry_cache_is_reused_for_the_same_calibration_and_rebuilt_for_another():
     cfg = compose(["experiment=smoke"])
     inp, grid = make_view_transform_input(cfg, in_channels=4, batch_size=2)
-    vt = VIEW_TRANSFORMS.build("lss_splat", grid=grid, in_channels=4, out_channels=4, strides=(8, 16, 32),
-                               num_convs=1)
+    vt = _build(grid, strides=(8, 16, 32), c=4)
     cache = vt.geometry_cache
     assert not any("geometry" in k for k in vt.state_dict())  # the cache is not model state
     g1 = vt.get_geometry(inp)
@@ -282,27 +274,25 @@ def test_geometry_cache_is_reused_for_the_same_calibration_and_rebuilt_for_anoth
     # any other key component rebuilds: image shape / level sizes, device-independent grid change
     h, w = inp.image_shape
     shapes = [(-(-(h + 32) // s), -(-w // s)) for s in (8, 16, 32)]
-    g3 = cache.get(grid, inp.img_T_radar, (h + 32, w), shapes, (8, 16, 32))
+    g3 = lss.batch_geometry(cache, grid, inp.img_T_radar, (h + 32, w), shapes, (8, 16, 32))
     assert cache.camera_builds == 3 and g3.level_shapes == tuple(shapes)
     other = dataclasses.replace(grid, z_bins=grid.z_bins + 1)
-    g4 = cache.get(other, inp.img_T_radar, inp.image_shape, g1.level_shapes, (8, 16, 32))
+    g4 = lss.batch_geometry(cache, other, inp.img_T_radar, inp.image_shape, g1.level_shapes, (8, 16, 32))
     assert cache.camera_builds == 4 and g4.grid_shape[0] == grid.z_bins + 1
 
 
 # --- contract, config, errors, training step -----------------------------------------------------------------------
-@pytest.mark.parametrize("impl", lss.IMPLS)
+@pytest.mark.parametrize("impl", IMPLS)
 def test_contract(impl):
     cfg = compose(["experiment=smoke", "view_transform=lss_splat"])
-    kwargs = OmegaConf.to_container(cfg.view_transform, resolve=True)
-    assert kwargs.pop("name") == "lss_splat" and kwargs["impl"] == "fast"  # the YAML default
-    kwargs["impl"] = impl
-    report = check_view_transform(lss.LSSSplat, cfg, kwargs)
+    assert cfg.view_transform.name == "lss_splat" and cfg.view_transform.impl == "fast"  # the YAML's choice
+    report = check_view_transform(lss.LSSSplat, cfg, {**cfg.view_transform, "impl": impl})
     assert report["out_shape"] == (2, 6, 40, 40) and report["needs"] == ["depth", "image_feats"]
 
 
 def test_registered_and_bad_options_fail_loudly():
     assert VIEW_TRANSFORMS.get("lss_splat") is lss.LSSSplat and lss.LSSSplat.name == "lss_splat"
-    with pytest.raises(ValueError, match="view_transform.impl 'cuda'"):
+    with pytest.raises(ValueError, match="view_transform.impl: expected one of fast, literal, got 'cuda'"):
         _build(GRID, impl="cuda")
     feats = [torch.zeros(1, 1, 1, 16, 32)]
     with pytest.raises(ValueError, match=r"depth\[0\] has shape"):

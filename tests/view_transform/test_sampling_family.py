@@ -4,18 +4,12 @@ import numpy as np
 import pytest
 import torch
 
-from lxl.geometry.grid import Grid
-from lxl.view_transform import VIEW_TRANSFORMS, HeightCompression, ViewTransformInput
-from lxl.view_transform.depth_sampling import depth_weighted_lift
-from lxl.view_transform.lift import project_voxels
+from lxl.testing import hand_rig, plugin_from_yaml
+from lxl.view_transform import HeightCompression, ViewTransformInput
+from lxl.view_transform.lift import lift_literal, project_voxels
 
-# Camera 1 m above the radar looking along +x (x_cam = -y, y_cam = -(z - 1), z_cam = x).
-CAM_T_RADAR = torch.tensor([[0.0, -1, 0, 0], [0, 0, -1, 1.0], [1, 0, 0, 0], [0, 0, 0, 1]])
-K = torch.tensor([[200.0, 0, 128, 0], [0, 200, 64, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-IMG_T_RADAR = (K @ CAM_T_RADAR)[None, None]  # (B=1, N=1, 4, 4)
-IMAGE_HW = (128, 256)
-GRID = Grid(pcr=(0.0, -6.4, -2.0, 25.6, 6.4, 2.0), pillar_size=(0.4, 0.4), bev_stride=2, z_bins=4,
-            depth_bins=30, max_depth=30.0)  # 32 x 16 BEV of 0.8 m, 4 height bins of 1 m
+RIG = hand_rig()  # the hand calibration (lxl.testing.HandRig): u = 128 - 200 y / x, v = 64 + 200 (1 - z) / x, d = x
+CAM_T_RADAR, K, IMG_T_RADAR, IMAGE_HW, GRID = RIG.cam_T_radar, RIG.K, RIG.img_T_radar, RIG.image_hw, RIG.grid
 
 
 def test_grid_of_the_test():
@@ -66,7 +60,7 @@ def _interior(stride):
 
 
 def test_sampling_a_map_of_its_own_pixel_coordinates_returns_them():
-    vt = VIEW_TRANSFORMS.build("sampling", grid=GRID, in_channels=2, out_channels=4, strides=(8,))
+    vt = plugin_from_yaml("sampling", GRID, 2, (8,), out_channels=4)
     vox = vt.lift(_inp([_coord_features(8)]))  # (1, 2, Z, Y, X)
     proj, m = _interior(8)
     got = vox[0].reshape(2, -1).T  # (V, 2)
@@ -76,7 +70,7 @@ def test_sampling_a_map_of_its_own_pixel_coordinates_returns_them():
 
 
 def test_sampling_sums_the_levels():
-    vt = VIEW_TRANSFORMS.build("sampling", grid=GRID, in_channels=2, out_channels=4, strides=(8, 16))
+    vt = plugin_from_yaml("sampling", GRID, 2, (8, 16), out_channels=4)
     vox = vt.lift(_inp([_coord_features(8), _coord_features(16)]))
     proj, m = _interior(16)
     torch.testing.assert_close(vox[0].reshape(2, -1).T[m], 2 * proj.pixels[0, 0][m], atol=2e-3, rtol=1e-5)
@@ -89,8 +83,8 @@ def test_depth_sampling_weights_are_trilinear_depth_probabilities():
     p = torch.softmax(torch.randn(d), 0)
     depth = p.view(1, 1, d, 1, 1).expand(1, 1, d, h, w).contiguous()  # the same distribution at every pixel
     feats = torch.ones(1, 1, 1, h, w)
-    vt = VIEW_TRANSFORMS.build("depth_sampling", grid=GRID, in_channels=1, out_channels=4, strides=(stride,))
-    vox, _ = depth_weighted_lift(GRID, _inp([feats], [depth]))
+    vt = plugin_from_yaml("depth_sampling", GRID, 1, (stride,), out_channels=4)
+    vox = lift_literal(GRID, _inp([feats], [depth]), ("depth",))
     proj, m = _interior(stride)
     # oracle: bin k is centred at (k + 0.5) m; linear interpolation between neighbouring bin centres
     t = proj.metric_depth[0, 0] / GRID.depth_bin_size - 0.5
@@ -113,10 +107,8 @@ def _random_inputs(levels=((8, 6), (16, 6)), seed=0):
 
 def test_lxl_occupancy_with_occupancy_one_is_depth_sampling_plus_plain_features():
     feats, depth = _random_inputs()
-    kw = dict(grid=GRID, in_channels=6, out_channels=8, strides=(8, 16))
-    lxl = VIEW_TRANSFORMS.build("lxl_occupancy", **kw)
-    ds = VIEW_TRANSFORMS.build("depth_sampling", **kw)
-    sp = VIEW_TRANSFORMS.build("sampling", **kw)
+    lxl, ds, sp = (plugin_from_yaml(n, GRID, 6, (8, 16), out_channels=8)
+                   for n in ("lxl_occupancy", "depth_sampling", "sampling"))
     ones = torch.ones(1, GRID.nz, GRID.ny, GRID.nx)
     out1 = lxl(_inp(feats, depth, ones)).voxels
     torch.testing.assert_close(out1[:, :6], ds(_inp(feats, depth)).voxels)
@@ -140,7 +132,7 @@ def test_height_compression_folds_z_major():
 @pytest.mark.parametrize("name", ["sampling", "depth_sampling", "lxl_occupancy"])
 def test_bev_output_shape(name):
     feats, depth = _random_inputs()
-    vt = VIEW_TRANSFORMS.build(name, grid=GRID, in_channels=6, out_channels=8, strides=(8, 16))
+    vt = plugin_from_yaml(name, GRID, 6, (8, 16), out_channels=8)
     out = vt(_inp(feats, depth, torch.rand(1, GRID.nz, GRID.ny, GRID.nx)))
     assert out.bev.shape == (1, 8, GRID.ny, GRID.nx) and torch.isfinite(out.bev).all()
 

@@ -1,0 +1,84 @@
+"""The package's layout: a built-in plugin is its module + its YAML, found without a list; no plugin imports another
+plugin; the shared maths imports one way (``fast_lift`` -> ``lift``); the docs' plugin table is generated."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+import lxl.view_transform as vt_pkg
+from lxl.api import config_dir
+from lxl.view_transform import MODULES, VIEW_TRANSFORMS, builtin_names, catalog
+
+PKG = Path(vt_pkg.__file__).parent
+ROOT = PKG.parents[1]
+PLUGIN_MODULES = {VIEW_TRANSFORMS.get(n).__module__.rpartition(".")[2]: n for n in builtin_names()}
+SHARED = sorted(set(MODULES) - set(PLUGIN_MODULES))
+
+
+def imported_modules(module: str) -> set[str]:
+    """Modules of this package that ``module`` imports (``from lxl.view_transform[.x] import ...`` / ``import ...``),
+    at any depth of its AST (so an import inside a function counts too)."""
+    tree = ast.parse((PKG / f"{module}.py").read_text())
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            if node.module == "lxl.view_transform":  # from lxl.view_transform import sampling
+                out |= {a.name for a in node.names if a.name in MODULES}
+            elif node.module.startswith("lxl.view_transform."):
+                out.add(node.module.split(".")[2])
+            elif node.level and node.module.split(".")[0] in MODULES:  # from .x import ...
+                out.add(node.module.split(".")[0])
+        elif isinstance(node, ast.Import):
+            out |= {a.name.split(".")[2] for a in node.names if a.name.startswith("lxl.view_transform.")}
+    return out - {module}
+
+
+def test_every_module_is_discovered_and_the_shared_ones_are_the_known_maths():
+    on_disk = sorted(p.stem for p in PKG.glob("*.py") if not p.stem.startswith("_"))
+    assert sorted(MODULES) == on_disk
+    assert SHARED == ["base", "cache", "fast_lift", "lift"]  # a new shared-maths module is a deliberate choice
+
+
+@pytest.mark.parametrize("module", sorted(PLUGIN_MODULES))
+def test_a_plugin_module_registers_one_plugin_named_after_itself_and_has_its_yaml(module):
+    assert PLUGIN_MODULES[module] == module
+    assert [n for n in builtin_names() if VIEW_TRANSFORMS.get(n).__module__.endswith("." + module)] == [module]
+    assert (config_dir() / "view_transform" / f"{module}.yaml").is_file()
+
+
+def test_every_view_transform_yaml_belongs_to_a_built_in_plugin():
+    assert sorted(p.stem for p in (config_dir() / "view_transform").glob("*.yaml")) == builtin_names()
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_no_plugin_imports_another_plugin(module):
+    plugins = imported_modules(module) & set(PLUGIN_MODULES)
+    assert not plugins, f"{module}.py imports the plugin module(s) {sorted(plugins)}: shared maths belongs in {SHARED}"
+
+
+def test_the_shared_maths_imports_one_way():
+    assert "fast_lift" not in imported_modules("lift"), "lift.py must not import fast_lift.py (fast_lift imports lift)"
+    assert imported_modules("lift") == set() and imported_modules("cache") == set()
+    assert imported_modules("fast_lift") <= {"lift", "cache"}
+    assert imported_modules("base") <= {"lift"}
+
+
+def test_the_import_scanner_sees_imports():
+    assert imported_modules("sampling") >= {"base", "fast_lift", "lift"}
+    assert imported_modules("fast_lift") == {"lift", "cache"}
+
+
+def test_the_docs_plugin_table_is_generated_from_the_registry():
+    doc = ROOT / "docs" / "view_transforms.md"
+    assert doc.read_text() == catalog(), (
+        "docs/view_transforms.md is stale: python -c \"import lxl.view_transform as v; "
+        "open('docs/view_transforms.md', 'w').write(v.catalog())\"")
+    for name in builtin_names():
+        assert f"| `{name}` |" in doc.read_text()
+
+
+def test_the_readme_points_to_the_generated_table_instead_of_keeping_one():
+    readme = (ROOT / "README.md").read_text()
+    assert "docs/view_transforms.md" in readme
+    assert "| name |" not in readme.split("### Writing a plugin")[0].split("## The model and its view-transform")[1]
