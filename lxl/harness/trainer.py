@@ -39,6 +39,7 @@ from lxl.harness.runtime import (
     pick_device,
     visualise,
 )
+from lxl.harness.steps import optimizer_step
 from lxl.io import write_json_atomic
 
 log = logging.getLogger("lxl.harness.train")
@@ -234,18 +235,7 @@ class Trainer:
             if not torch.isfinite(loss):
                 raise FloatingPointError(f"non-finite loss {loss.item()} at step {s.global_step}: "
                                          f"{ {k: float(v) for k, v in losses.items()} }")
-            self.opt.zero_grad(set_to_none=True)
-            if self.scaler is not None:
-                self.scaler.scale(loss).backward()
-                self.scaler.unscale_(self.opt)
-            else:
-                loss.backward()
-            torch.nn.utils.clip_grad_norm_(self.model.parameters(), float(self.tc.grad_clip))
-            if self.scaler is not None:
-                self.scaler.step(self.opt)
-                self.scaler.update()
-            else:
-                self.opt.step()
+            optimizer_step(self.model, self.opt, loss, float(self.tc.grad_clip), self.scaler)
             s.global_step += 1
             s.step_in_epoch += 1
             vals = {k: float(v.detach()) for k, v in losses.items()}
