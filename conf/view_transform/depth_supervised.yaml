@@ -1,3 +1,4 @@
+# Options of `depth_supervised`: its class takes them without defaults; this file is their one place.
 name: depth_supervised
 num_convs: 3            # height compression: 3 x (3x3 conv, BN, ReLU), as depth_sampling
 depth_loss_weight: 3.0  # BEVDepth / CRN depth-loss weight; logged as vt/depth

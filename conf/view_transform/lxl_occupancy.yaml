@@ -1,3 +1,4 @@
+# Options of `lxl_occupancy`: its class takes them without defaults; this file is their one place.
 name: lxl_occupancy
 num_convs: 3    # height compression: 3 x (3x3 conv, BN, ReLU)
 impl: fast      # fast: cached look-up table + one embedding_bag | literal: grid_sample (the oracle)

@@ -17,10 +17,11 @@ The declared contract (what the builder, the benchmark and :func:`lxl.testing.ch
   (the benchmark times the lift by replacing ``compress.convs``), or None for a plugin that outputs a BEV directly.
 * Channels: the constructor takes ``(grid, in_channels, out_channels, strides)`` plus the keys of its YAML
   (no keyword defaults for keys the YAML sets: ``conf/view_transform/<name>.yaml`` is the one place of their
-  values). In the detector the image BEV has ``out_channels = in_channels = C_I`` channels, as in LXL, whose
-  fusion concatenates image and radar BEVs of the same width (C_I = C_P = 384 at the paper config): the builder
-  passes the image branch's width for both and the fusion reads ``view_transform.out_channels``. Plugins must
-  nevertheless support any ``out_channels`` (the contract check uses another one).
+  values). In the detector the image BEV keeps the image features' width, ``out_channels = in_channels = C_I``,
+  as in LXL (whose height compression maps Z x C_I, or Z x 2 C_I, back to C_I = 384 at the paper config): the
+  builder passes the image branch's width for both (:func:`build_view_transform`), so no YAML chooses it, and the
+  fusion reads ``view_transform.out_channels``. Plugins must nevertheless support any ``out_channels`` (the
+  contract check uses another one).
 * ``summary`` and ``paper`` (optional class attributes): the one-line description and the paper's section / ablation
   row, shown in ``docs/view_transforms.md`` (:func:`plugin_table`).
 

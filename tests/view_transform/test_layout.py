@@ -8,7 +8,9 @@ import pytest
 
 import lxl.view_transform as vt_pkg
 from lxl.api import config_dir
-from lxl.view_transform import MODULES, VIEW_TRANSFORMS, builtin_names, catalog
+from lxl.testing import plugin_config
+from lxl.view_transform import MODULES, VIEW_TRANSFORMS, builtin_names, catalog, check_view_transform_config
+from lxl.view_transform.base import plugin_options
 
 PKG = Path(vt_pkg.__file__).parent
 ROOT = PKG.parents[1]
@@ -45,6 +47,15 @@ def test_a_plugin_module_registers_one_plugin_named_after_itself_and_has_its_yam
     assert PLUGIN_MODULES[module] == module
     assert [n for n in builtin_names() if VIEW_TRANSFORMS.get(n).__module__.endswith("." + module)] == [module]
     assert (config_dir() / "view_transform" / f"{module}.yaml").is_file()
+
+
+@pytest.mark.parametrize("name", builtin_names())
+def test_the_yaml_is_the_one_place_of_the_options(name):
+    """The YAML sets exactly the constructor's options, and the constructor has no default for any of them."""
+    accepted, required, open_ = plugin_options(VIEW_TRANSFORMS.get(name))
+    node = plugin_config(name, point_features=["x", "y", "z"]) if "point_features" in accepted else plugin_config(name)
+    assert not open_ and sorted(required) == sorted(accepted) == sorted(k for k in node if k != "name")
+    assert check_view_transform_config(node) is VIEW_TRANSFORMS.get(name)
 
 
 def test_every_view_transform_yaml_belongs_to_a_built_in_plugin():
