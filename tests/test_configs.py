@@ -1,12 +1,20 @@
-"""Every experiment composes with every view transform, and the CPU-sized ones build."""
+"""Every experiment composes with every view transform and builds, so does every option of every group; the schema
+(lxl/harness/schema.py) makes a misspelt key fail at compose time, in any group."""
+
+import shutil
 
 import pytest
+from hydra.errors import ConfigCompositionException
 
 from lxl.api import build_model, compose, config_dir
+from lxl.errors import ConfigError
 from lxl.harness.config import check_run_config
 from lxl.view_transform import VIEW_TRANSFORMS
 
 EXPERIMENTS = sorted(p.stem for p in (config_dir() / "experiment").glob("*.yaml"))
+# every option of every group (the files of a group folder; dataset/base/ holds what the datasets extend)
+OPTIONS = sorted((p.parent.name, p.stem) for p in config_dir().glob("*/*.yaml")
+                 if p.parent.name not in ("experiment", "dataset_preset"))
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
@@ -28,11 +36,103 @@ def test_paper_preset_values():
     assert list(tj.dataset.classes) == ["Car", "Pedestrian", "Cyclist", "Truck"]
 
 
-@pytest.mark.parametrize("experiment", ["small", "smoke", "lxl_r_vod", "lxl_r_tj4d"])
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
 def test_build(experiment):
     cfg = compose([f"experiment={experiment}"])
     model = build_model(cfg)
     assert (model.camera is None) == ("_r_" in experiment)
+
+
+@pytest.mark.parametrize("group,option", OPTIONS, ids=lambda x: x)
+def test_every_group_option_composes_and_builds(group, option):
+    """On the smoke preset (small widths), each option of each group: with a real dataset too (root unset)."""
+    cfg = compose(["experiment=smoke", f"{group}={option}"])
+    build_model(cfg)
+
+
+@pytest.mark.parametrize("preset", sorted(p.stem for p in (config_dir() / "dataset_preset").glob("*.yaml")))
+def test_every_dataset_preset_composes(preset):
+    """``dataset_preset/<dataset>_<experiment>.yaml`` specialises an existing dataset for an existing experiment."""
+    datasets = sorted(p.stem for p in (config_dir() / "dataset").glob("*.yaml"))
+    matches = [(d, e) for d in datasets for e in EXPERIMENTS if f"{d}_{e}" == preset]
+    assert len(matches) == 1, f"dataset_preset/{preset}.yaml: no single <dataset>_<experiment> among {datasets}"
+    d, e = matches[0]
+    assert compose([f"experiment={e}", f"dataset={d}"]).dataset.synth is not None
+
+
+@pytest.mark.parametrize("real", ["vod", "tj4d"])
+def test_synthetic_datasets_extend_the_real_ones(real):
+    """``<real>_synth.yaml`` is ``<real>.yaml`` plus the synthetic settings; every other value is the real one's."""
+    a, b = compose([f"dataset={real}"]).dataset, compose([f"dataset={real}_synth"]).dataset
+    synthetic = {"synth", "root", "image_size", "val_split"}
+    assert {k: a[k] for k in a if k not in synthetic} == {k: b[k] for k in b if k not in synthetic}
+    assert a.synth is None and b.synth is not None and list(b.image_size) == list(a.image_size)
+
+
+def test_the_sweep_presets_use_the_experiments_schedule():
+    """The CPU schedule lives in conf/schedule/cpu.yaml (experiments small and small_tj4d), not in the sweep files."""
+    for e in ("small", "small_tj4d"):
+        cfg = compose([f"experiment={e}"])
+        assert (cfg.trainer.epochs, cfg.trainer.batch_size, list(cfg.optim.scheduler.milestones)) == (4, 2, [3])
+    assert compose(["experiment=small_tj4d"]).grid.pcr == compose(["experiment=lxl_tj4d"]).grid.pcr
+
+
+# group -> (a file of the group, a key of it, the key misspelt): the typo replaces the key's first occurrence
+MISSPELT = {
+    "grid": ("grid/vod.yaml", "pillar_size:", "pillar_sise:"),
+    "dataset": ("dataset/vod.yaml", "radar:", "raddar:"),
+    "dataset_base": ("dataset/base/common.yaml", "image_mean:", "image_meen:"),
+    "dataset_synth": ("dataset/vod_synth.yaml", "  frames:", "  frame:"),
+    "dataset_preset": ("dataset_preset/vod_synth_smoke.yaml", "  frames:", "  frame:"),
+    "model": ("model/lxl.yaml", "bev_flip_prob:", "bev_flip_prop:"),
+    "radar": ("radar/pillars.yaml", "  max_pillars:", "  max_pilars:"),
+    "radar_nested": ("radar/pillars.yaml", "  layer_nums:", "  layer_num:"),
+    "image": ("image/yolox_s.yaml", "widen_factor:", "widen_factr:"),
+    "view_transform": ("view_transform/lxl_occupancy.yaml", "num_convs:", "num_conv:"),
+    "fusion": ("fusion/concat.yaml", "out_channels:", "out_chanels:"),
+    "head": ("head/centerpoint.yaml", "head_conv:", "head_convs:"),
+    "optim": ("optim/adamw_step.yaml", "momentum_cycle:", "momentum_cycel:"),
+    "optim_target": ("optim/adamw_step.yaml", "weight_decay:", "weight_dacay:"),
+    "trainer": ("trainer/default.yaml", "epochs:", "epoch:"),
+    "tracking": ("tracking/mlflow.yaml", "experiment:", "experiment_name:"),
+    "schedule": ("schedule/cpu.yaml", "batch_size:", "batchsize:"),
+    "experiment": ("experiment/smoke.yaml", "grid:", "grd:"),
+    "train": ("train.yaml", "data_dir:", "data_dri:"),
+    "eval": ("eval.yaml", "dataset_root:", "dataset_rot:"),
+}
+
+
+@pytest.mark.parametrize("group", sorted(MISSPELT))
+def test_a_misspelt_key_in_a_config_file_fails_at_compose_time(group, tmp_path, monkeypatch):
+    """A typo inside any file of conf/ is an error naming the key, not a key that nothing reads."""
+    path, key, typo = MISSPELT[group]
+    conf = tmp_path / "conf"
+    shutil.copytree(config_dir(), conf)
+    text = (conf / path).read_text()
+    assert key in text
+    (conf / path).write_text(text.replace(key, typo, 1))
+    monkeypatch.setenv("LXL_CONF_DIR", str(conf))
+    overrides = ["experiment=small" if group == "schedule" else "experiment=smoke"]
+    name = "eval" if group == "eval" else "train"
+    with pytest.raises((ConfigCompositionException, ConfigError), match=typo.strip(" :")):
+        compose(overrides + (["checkpoint=x.pt"] if name == "eval" else []), config_name=name)
+
+
+@pytest.mark.parametrize("override", ["radar.pillar.max_pilars=3", "+radar.max_pilars=3", "+radar.pillar.x=1",
+                                      "grid.pillar_sise=[1,1]", "dataset.synth.frame=3", "trainer.epoch=3",
+                                      "+trainer.epoch=3", "+seeed=1", "paths.data_dri=x", "+evaluation.iou=1",
+                                      "view_transform.num_conv=3", "+view_transform.num_conv=3", "+fusion.num_conv=1",
+                                      "+optim.optimizer.lrr=1", "+optim.scheduler.gama=1", "tracking.sweeep=x"])
+def test_a_misspelt_override_fails_at_compose_time(override):
+    key = override.lstrip("+").split("=")[0]
+    with pytest.raises((ConfigCompositionException, ConfigError), match=key.replace(".", r"\.")):
+        compose(["experiment=smoke", override])
+
+
+@pytest.mark.parametrize("override", ["trainer.epochs=four", "grid.bev_stride=[2]", "dataset.images=maybe"])
+def test_a_value_of_the_wrong_type_fails_at_compose_time(override):
+    with pytest.raises(ConfigCompositionException):
+        compose([override])
 
 
 def test_unknown_view_transform_lists_the_available_ones():
@@ -42,7 +142,7 @@ def test_unknown_view_transform_lists_the_available_ones():
         build_model(cfg)
 
 
-REAL = {"vod": "lxl_vod lxl_r_vod small smoke", "tj4d": "lxl_tj4d lxl_r_tj4d small smoke"}
+REAL = {"vod": "lxl_vod lxl_r_vod small smoke", "tj4d": "lxl_tj4d lxl_r_tj4d small small_tj4d smoke"}
 
 
 @pytest.mark.parametrize("dataset,experiment", [(d, e) for d, es in REAL.items() for e in es.split()])
