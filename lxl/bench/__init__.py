@@ -2,6 +2,7 @@
 per-module breakdown, FLOPs, the compute floor and peak memory.
 
     lxl-bench [--preset paper|small|smoke] [--device cpu|cuda] [--json OUT] [--md OUT] [--quick]
+              [--thresholds FILE]
 
 Protocol (also written into the output):
 
