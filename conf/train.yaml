@@ -13,6 +13,7 @@ defaults:
   - optim: adamw_step
   - trainer: default
   - tracking: mlflow
+  - size: null         # a model size over radar/image/fusion/head (size/small.yaml, size/smoke.yaml)
   - schedule: null     # a training schedule over trainer/optim (schedule/cpu.yaml: the small presets' CPU schedule)
   - experiment: null
   - optional dataset_preset: ${dataset}_${experiment}

@@ -49,6 +49,14 @@ class HandRig:
     grid: Grid
 
 
+def grid_from_yaml(name: str = "vod", **fields) -> Grid:
+    """The grid of ``conf/grid/<name>.yaml`` with ``fields`` replaced (e.g. a smaller ``pcr`` at VoD's
+    resolutions for a fast test)."""
+    from lxl.api import build_grid, compose
+
+    return dataclasses.replace(build_grid(compose([f"grid={name}"])), **fields)
+
+
 def hand_rig(depth_bins: int = 30) -> HandRig:
     """The hand-made calibration rig of the view-transform and geometry tests (:class:`HandRig`)."""
     cam_T_radar = torch.tensor([[0.0, -1, 0, 0], [0, 0, -1, 1.0], [1, 0, 0, 0], [0, 0, 0, 1]])

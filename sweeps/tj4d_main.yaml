@@ -13,28 +13,8 @@ presets:
     experiment: small_tj4d    # model sizes and the CPU schedule (conf/schedule/cpu.yaml)
     overrides: []
   smoke:
-    experiment: lxl_tj4d
-    overrides:
-      - dataset.synth.frames=12
-      - dataset.image_scale=0.1875
-      - grid.pillar_size=[0.32,0.32]   # 216 x 248 pillars: a multiple of the backbone's stride 8
-      - radar.pillar.max_pillars=[1500,3000]
-      - radar.pillar.feat_channels=[16]
-      - radar.second.out_channels=[16,32,32]
-      - radar.second.layer_nums=[1,1,1]
-      - radar.fpn.out_channels=[16,16,16]
-      - image.widen_factor=0.125
-      - image.neck_channels=16
-      - image.channels=16
-      - fusion.out_channels=32
-      - fusion.num_convs=1
-      - head.share_conv_channel=16
-      - head.head_conv=16
-      - trainer.epochs=1
-      - trainer.max_steps=2
-      - trainer.batch_size=2
-      - trainer.num_workers=0
-      - trainer.visualise_frames=0
+    experiment: smoke_tj4d    # model size and schedule of conf/size/smoke.yaml, conf/schedule/smoke.yaml
+    overrides: [trainer.epochs=1, trainer.max_steps=2, trainer.visualise_frames=0]
 axes:
   model: [lxl_r, lxl]
 seeds: [0, 1, 2]

@@ -96,6 +96,9 @@ MISSPELT = {
     "trainer": ("trainer/default.yaml", "epochs:", "epoch:"),
     "tracking": ("tracking/mlflow.yaml", "experiment:", "experiment_name:"),
     "schedule": ("schedule/cpu.yaml", "batch_size:", "batchsize:"),
+    "schedule_smoke": ("schedule/smoke.yaml", "log_every:", "log_evry:"),
+    "size": ("size/small.yaml", "  head_conv:", "  head_cnv:"),
+    "size_smoke": ("size/smoke.yaml", "  min_radius:", "  min_radis:"),
     "experiment": ("experiment/smoke.yaml", "grid:", "grd:"),
     "train": ("train.yaml", "data_dir:", "data_dri:"),
     "eval": ("eval.yaml", "dataset_root:", "dataset_rot:"),
@@ -112,7 +115,7 @@ def test_a_misspelt_key_in_a_config_file_fails_at_compose_time(group, tmp_path, 
     assert key in text
     (conf / path).write_text(text.replace(key, typo, 1))
     monkeypatch.setenv("LXL_CONF_DIR", str(conf))
-    overrides = ["experiment=small" if group == "schedule" else "experiment=smoke"]
+    overrides = ["experiment=small" if group in ("schedule", "size") else "experiment=smoke"]
     name = "eval" if group == "eval" else "train"
     with pytest.raises((ConfigCompositionException, ConfigError), match=typo.strip(" :")):
         compose(overrides + (["checkpoint=x.pt"] if name == "eval" else []), config_name=name)

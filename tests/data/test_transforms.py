@@ -9,6 +9,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
+from lxl.api import compose
 from lxl.data import open_dataset
 from lxl.data.stats import compute_feature_stats, load_or_compute_stats
 from lxl.data.torch_data import Collate, FrameDataset, normalize_images
@@ -192,7 +193,8 @@ def test_collate_shapes_and_contents(synth_vod):
     np.testing.assert_allclose((uvd[:, :2] / uvd[:, 2:3]).numpy(), uv_np, rtol=1e-4)
     assert b.images.dtype == torch.uint8
     np.testing.assert_array_equal(b.images[0, 0].permute(1, 2, 0)[:304, :484].numpy(), samples[0].image)
-    x = normalize_images(b.images, b.image_sizes)
+    ds = compose(["dataset=vod"]).dataset
+    x = normalize_images(b.images, b.image_sizes, ds.image_mean, ds.image_std)  # conf/dataset
     ref = (samples[0].image[:, :, 0].astype(np.float32) - 147.666) / 71.947
     np.testing.assert_allclose(x[0, 0, 0, :304, :484].numpy(), ref, rtol=1e-5, atol=1e-5)
     assert x[:, :, :, 304:].abs().sum() == 0 and x[:, :, :, :, 484:].abs().sum() == 0

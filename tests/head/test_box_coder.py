@@ -5,11 +5,11 @@ import math
 import pytest
 import torch
 
-from lxl.geometry.grid import Grid
 from lxl.head import CenterHead, TaskOutput, decode
 from lxl.head.coder import cells_to_metres, metres_to_cells
+from lxl.testing import grid_from_yaml
 
-VOD = Grid(pcr=(0.0, -25.6, -3.0, 51.2, 25.6, 2.0))
+VOD = grid_from_yaml(pcr=(0.0, -25.6, -3.0, 51.2, 25.6, 2.0))
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 BIG = 30.0  # a logit whose sigmoid is 1 in fp32
 
@@ -120,7 +120,7 @@ def test_decode_top_k_over_classes_and_cells():
     heat = torch.full((1, 2, 8, 8), -BIG)
     heat[0, 0, 1, 1], heat[0, 1, 2, 2], heat[0, 1, 3, 3] = 3.0, 2.0, 1.0
     code = torch.zeros(1, 8, 8, 8)
-    grid = Grid(pcr=(0.0, 0.0, -3.0, 2.56, 2.56, 2.0))  # 8 x 8 cells
+    grid = grid_from_yaml(pcr=(0.0, 0.0, -3.0, 2.56, 2.56, 2.0))  # 8 x 8 cells
     (dec,) = decode(heat, code, grid=grid, max_num=2, score_threshold=0.0)
     assert dec.classes.tolist() == [0, 1]
     torch.testing.assert_close(dec.boxes[:, :2], torch.tensor([[0.32, 0.32], [0.64, 0.64]]))

@@ -6,12 +6,12 @@ import pytest
 import torch
 from torch import nn
 
-from lxl.geometry.grid import Grid
 from lxl.head import LXL_NMS_SQ_DIST_THRESHOLDS, CenterHead, TaskOutput, loss_key
+from lxl.testing import grid_from_yaml
 
-VOD = Grid(pcr=(0.0, -25.6, -3.0, 51.2, 25.6, 2.0))
-TJ4D = Grid(pcr=(0.0, -39.68, -4.0, 69.12, 39.68, 2.0))
-SMALL = Grid(pcr=(0.0, -6.4, -3.0, 12.8, 6.4, 2.0))  # 40 x 40 cells of 0.32 m
+VOD = grid_from_yaml(pcr=(0.0, -25.6, -3.0, 51.2, 25.6, 2.0))
+TJ4D = grid_from_yaml(pcr=(0.0, -39.68, -4.0, 69.12, 39.68, 2.0))
+SMALL = grid_from_yaml(pcr=(0.0, -6.4, -3.0, 12.8, 6.4, 2.0))  # 40 x 40 cells of 0.32 m
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 
 

@@ -5,10 +5,10 @@ import math
 import pytest
 import torch
 
-from lxl.geometry.grid import Grid
 from lxl.head import CenterHead, bbox_l1_loss, clip_sigmoid, gaussian_focal_loss, heatmap_loss
+from lxl.testing import grid_from_yaml
 
-SMALL = Grid(pcr=(0.0, -6.4, -3.0, 12.8, 6.4, 2.0))  # 40 x 40 cells of 0.32 m
+SMALL = grid_from_yaml(pcr=(0.0, -6.4, -3.0, 12.8, 6.4, 2.0))  # 40 x 40 cells of 0.32 m
 
 
 def logit(p: float) -> float:

@@ -5,11 +5,11 @@ import math
 import pytest
 import torch
 
-from lxl.geometry.grid import Grid
 from lxl.head import CenterHead, build_targets, draw_heatmap_gaussian, gaussian_radius
 from lxl.head.coder import CODE_FIELDS
+from lxl.testing import grid_from_yaml
 
-VOD = Grid(pcr=(0.0, -25.6, -3.0, 51.2, 25.6, 2.0))
+VOD = grid_from_yaml(pcr=(0.0, -25.6, -3.0, 51.2, 25.6, 2.0))
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 
 

@@ -157,7 +157,7 @@ def test_mixed_datasets_are_refused(store, tmp_path, capsys):
     assert "(300 frames" in err and "(12 frames" in err and not (tmp_path / "x.md").exists()
 
 
-def _tj4d_run(tracker, model, seed, map3d, mapbev, values, preset="lxl_tj4d"):
+def _tj4d_run(tracker, model, seed, map3d, mapbev, values, preset):
     """A run as lxl.harness.train logs it on TJ4D: the preset's config values as params, TJ4D regions and breakdowns."""
     tracker.start(f"{model}-{seed}", tags=_tags(preset, dataset="tj4d", sweep="tj4d_main"))
     tracker.log_params({"model": model, "model.name": model, "seed": seed, "dataset.kind": "tj4d",
@@ -178,15 +178,15 @@ def tj4d_store(tmp_path):
     sig = preset_signatures(spec)
     out = tmp_path / "tj4d"
     t = _tracker(out, "tj4d_main")
-    _tj4d_run(t, "lxl_r", 0, 20.0, 30.0, sig["small"][1])
-    _tj4d_run(t, "lxl", 0, 24.0, 33.0, sig["small"][1])
-    _tj4d_run(t, "lxl", 1, 26.0, 35.0, sig["small"][1])
-    _tj4d_run(t, "lxl", 0, 70.0, 70.0, sig["paper"][1])  # the paper preset: same experiment, other values
+    _tj4d_run(t, "lxl_r", 0, 20.0, 30.0, sig["small"][1], preset=sig["small"][0])
+    _tj4d_run(t, "lxl", 0, 24.0, 33.0, sig["small"][1], preset=sig["small"][0])
+    _tj4d_run(t, "lxl", 1, 26.0, 35.0, sig["small"][1], preset=sig["small"][0])
+    _tj4d_run(t, "lxl", 0, 70.0, 70.0, sig["paper"][1], preset=sig["paper"][0])
     return out
 
 
 def test_tj4d_report(tj4d_store, tmp_path, capsys):
-    """TJ4D runs: the presets (all of experiment lxl_tj4d) told apart by their config values, the within-70 m
+    """TJ4D runs: the presets (experiments lxl_tj4d and small_tj4d) told apart, the within-70 m
     table, the lighting / distance breakdowns and the TJ4D headline region."""
     assert report_main([str(TJ4D_SWEEP), "--output", str(tj4d_store), "--report", str(tmp_path / "t.md")]) == 2
     err = capsys.readouterr().err
@@ -199,7 +199,7 @@ def test_tj4d_report(tj4d_store, tmp_path, capsys):
     assert _row(text, "| LXL-R | R |")[2:8] == ["20.00", "30.79", "-10.79", "30.00", "38.42", "-8.42"]
     assert _row(text, "| LXL | R+C |")[2:5] == ["25.00 ± 1.41", "36.32", "-11.32"]  # not the paper run's 70
     assert "official TJ4DRadSet AP (TJ4D released formula)" in text and "`mAP_3d` in `within_70m`" in text
-    assert "- **Preset**: `small` (experiment `lxl_tj4d`, overrides `dataset.image_scale=0.375" in text
+    assert "- **Preset**: `small` (experiment `small_tj4d`; read from the runs' tags and params)." in text
     assert "synthetic TJ4DRadSet layout (300 frames" in text
     dark = _row(text.split("### Lighting conditions (TJ4DRadSet)")[1], "| LXL | R+C |")
     assert dark[2:4] == ["22.00 ± 1.41", "22.50"]  # lighting_dark 3D mAP and the paper's

@@ -1,0 +1,21 @@
+# @package _global_
+# The CPU model size of the small presets (experiment/small*.yaml): fewer pillars, narrow radar, image, fusion and
+# head widths. Every other value is the paper's.
+radar:
+  pillar:
+    max_pillars: [4000, 8000]
+    feat_channels: [32]
+  second:
+    out_channels: [32, 64, 128]
+    layer_nums: [2, 3, 3]
+  fpn:
+    out_channels: [32, 32, 32]
+image:
+  widen_factor: 0.125
+  neck_channels: 32
+  channels: 32
+fusion:
+  out_channels: 64
+head:
+  share_conv_channel: 32
+  head_conv: 32
