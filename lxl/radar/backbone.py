@@ -47,8 +47,8 @@ class SECOND(nn.Module):
         out_channels: the stage widths (tuple).
     """
 
-    def __init__(self, in_channels: int = 64, out_channels: Sequence[int] = (64, 128, 256),
-                 layer_nums: Sequence[int] = (3, 5, 5), layer_strides: Sequence[int] = (2, 2, 2)) -> None:
+    def __init__(self, in_channels: int, out_channels: Sequence[int], layer_nums: Sequence[int],
+                 layer_strides: Sequence[int]) -> None:
         super().__init__()
         outs = _ints(out_channels, "out_channels")
         nums = _ints(layer_nums, "layer_nums")
@@ -99,8 +99,8 @@ class SECONDFPN(nn.Module):
         out_channels: ``sum(out_channels)`` (the concatenated width).
     """
 
-    def __init__(self, in_channels: Sequence[int] = (64, 128, 256), out_channels: Sequence[int] = (128, 128, 128),
-                 upsample_strides: Sequence[float] = (1, 2, 4), use_conv_for_no_stride: bool = False) -> None:
+    def __init__(self, in_channels: Sequence[int], out_channels: Sequence[int], upsample_strides: Sequence[float],
+                 use_conv_for_no_stride: bool = False) -> None:
         super().__init__()
         ins = _ints(in_channels, "in_channels")
         outs = _ints(out_channels, "out_channels")
@@ -155,10 +155,10 @@ class RadarBranch(nn.Module):
         out_channels: C of the radar BEV (sum of the FPN widths; 384 for VoD).
     """
 
-    def __init__(self, in_features: int, grid: Grid, pillar: Mapping[str, Any] | None = None,
-                 second: Mapping[str, Any] | None = None, fpn: Mapping[str, Any] | None = None) -> None:
+    def __init__(self, in_features: int, grid: Grid, pillar: Mapping[str, Any], second: Mapping[str, Any],
+                 fpn: Mapping[str, Any]) -> None:
         super().__init__()
-        pillar, second, fpn = dict(pillar or {}), dict(second or {}), dict(fpn or {})
+        pillar, second, fpn = dict(pillar), dict(second), dict(fpn)
         for name, cfg in (("second", second), ("fpn", fpn)):
             if "in_channels" in cfg:
                 raise ValueError(f"RadarBranch: {name}.in_channels is wired from the previous stage; remove it")

@@ -183,7 +183,7 @@ class PillarFeatureNet(nn.Module):
         feat_channels: widths of the PFN layers (mmdet3d ``feat_channels``); non-last widths must be even.
     """
 
-    def __init__(self, in_features: int, grid: Grid, feat_channels: Sequence[int] = (64,)) -> None:
+    def __init__(self, in_features: int, grid: Grid, feat_channels: Sequence[int]) -> None:
         super().__init__()
         widths = [int(in_features) + 6, *(int(c) for c in feat_channels)]
         if len(widths) < 2:
@@ -280,8 +280,8 @@ class PillarEncoder(nn.Module):
         out_channels: C of the BEV map (the last PFN width).
     """
 
-    def __init__(self, in_features: int, grid: Grid, max_points_per_pillar: int = 10,
-                 max_pillars: int | Sequence[int] = (16000, 40000), feat_channels: Sequence[int] = (64,)) -> None:
+    def __init__(self, in_features: int, grid: Grid, max_points_per_pillar: int, max_pillars: int | Sequence[int],
+                 feat_channels: Sequence[int]) -> None:
         super().__init__()
         self.grid = grid
         self.max_points_per_pillar = int(max_points_per_pillar)

@@ -1,15 +1,19 @@
 """Shared inputs for the radar-branch tests: grids and random padded radar batches."""
 
+import copy
 from dataclasses import replace
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from lxl.api import build_grid, compose
 from lxl.geometry.grid import Grid
 
 #: The LXL / VoD grid (conf/grid/vod.yaml): 320 x 320 pillars of 0.16 m, BEV 160 x 160.
 VOD = build_grid(compose(["grid=vod"]))
+#: The paper's radar branch arguments (conf/radar/pillars.yaml): {"pillar": {...}, "second": {...}, "fpn": {...}}.
+PAPER_RADAR = OmegaConf.to_container(compose([]).radar, resolve=True)
 #: A small grid for fast tests (VoD's resolutions): 20 x 20 pillars over 3.2 m x 3.2 m, BEV 10 x 10.
 TINY = replace(VOD, pcr=(0.0, -1.6, -1.0, 3.2, 1.6, 1.0))
 #: A mid-size grid for backbone tests: 80 x 80 pillars, BEV 40 x 40.
@@ -64,3 +68,9 @@ def tiny_grid() -> Grid:
 @pytest.fixture
 def small_grid() -> Grid:
     return SMALL
+
+
+@pytest.fixture
+def paper_radar() -> dict:
+    """A fresh copy of :data:`PAPER_RADAR` (tests may change it)."""
+    return copy.deepcopy(PAPER_RADAR)

@@ -14,8 +14,8 @@ SMALL_PRESET = {
 }
 
 
-def test_second_structure_matches_mmdet3d():
-    net = SECOND()
+def test_second_structure_matches_mmdet3d(paper_radar):
+    net = SECOND(in_channels=64, **paper_radar["second"])
     convs = [m for m in net.modules() if isinstance(m, nn.Conv2d)]
     assert len(convs) == 3 + 1 + 5 + 1 + 5 + 1  # per stage: one strided conv + layer_nums convs
     assert all(c.kernel_size == (3, 3) and c.padding == (1, 1) and c.bias is None for c in convs)
@@ -29,8 +29,8 @@ def test_second_structure_matches_mmdet3d():
     assert [tuple(o.shape) for o in outs] == [(1, 64, 16, 16), (1, 128, 8, 8), (1, 256, 4, 4)]
 
 
-def test_fpn_structure_matches_mmdet3d():
-    fpn = SECONDFPN()
+def test_fpn_structure_matches_mmdet3d(paper_radar):
+    fpn = SECONDFPN(in_channels=(64, 128, 256), **paper_radar["fpn"])
     ups = [block[0] for block in fpn.deblocks]
     assert all(isinstance(u, nn.ConvTranspose2d) and u.bias is None for u in ups)  # stride 1 is a k=1 deconv
     assert [(u.kernel_size[0], u.stride[0]) for u in ups] == [(1, 1), (2, 2), (4, 4)]
@@ -44,9 +44,9 @@ def test_fpn_structure_matches_mmdet3d():
     assert down.deblocks[1][0].kernel_size == (1, 1)
 
 
-def test_vod_radar_branch_shape(vod_grid, random_batch):
+def test_vod_radar_branch_shape(vod_grid, random_batch, paper_radar):
     torch.manual_seed(0)
-    branch = RadarBranch(7, vod_grid).eval()
+    branch = RadarBranch(7, vod_grid, **paper_radar).eval()
     assert branch.out_channels == 384 and branch.pillars.max_pillars == (16000, 40000)
     assert branch.pillars.max_points_per_pillar == 10
     # mmdet3d's parameter count: PFN 13*64 + BN; SECOND 3x3 convs + BNs; FPN deconvs k*k + BNs
@@ -61,8 +61,13 @@ def test_vod_radar_branch_shape(vod_grid, random_batch):
     assert bev.shape == (1, 384, 160, 160) and torch.isfinite(bev).all()
 
 
-def test_small_preset_from_hydra_config(small_grid, random_batch):
-    cfg = OmegaConf.create(SMALL_PRESET)
+def _with(base: dict, delta: dict) -> dict:
+    """``base`` with the sub-dicts of ``delta`` merged in (the preset's changes to the paper's radar)."""
+    return {k: {**base[k], **delta.get(k, {})} for k in base}
+
+
+def test_small_preset_from_hydra_config(small_grid, random_batch, paper_radar):
+    cfg = OmegaConf.create(_with(paper_radar, SMALL_PRESET))
     branch = RadarBranch(7, small_grid, **cfg)
     assert branch.out_channels == 192 and branch.pillars.max_pillars == (4000, 8000)
     assert branch.backbone.in_channels == 32 and branch.neck.in_channels == (32, 64, 128)
@@ -74,9 +79,9 @@ def test_small_preset_from_hydra_config(small_grid, random_batch):
     assert branch.pillars.pfn.pfn_layers[0].linear.weight.grad.abs().sum() > 0
 
 
-def test_radar_branch_batch_independence_in_eval(small_grid, random_batch):
+def test_radar_branch_batch_independence_in_eval(small_grid, random_batch, paper_radar):
     torch.manual_seed(1)
-    branch = RadarBranch(7, small_grid, **SMALL_PRESET).eval()
+    branch = RadarBranch(7, small_grid, **_with(paper_radar, SMALL_PRESET)).eval()
     points, mask = random_batch(small_grid, [150, 60], seed=2)
     other, other_mask = random_batch(small_grid, [150, 150], seed=3)
     other[0], other_mask[0] = points[0], mask[0]
@@ -86,10 +91,10 @@ def test_radar_branch_batch_independence_in_eval(small_grid, random_batch):
     assert empty.shape == (2, 192, 40, 40) and torch.isfinite(empty).all()
 
 
-def test_bad_configs_fail_loudly(small_grid):
+def test_bad_configs_fail_loudly(small_grid, paper_radar):
     with pytest.raises(ValueError, match="bev_stride"):
-        RadarBranch(7, small_grid, second={"layer_strides": (1, 2, 2)})
+        RadarBranch(7, small_grid, **_with(paper_radar, {"second": {"layer_strides": (1, 2, 2)}}))
     with pytest.raises(ValueError, match="in_channels is wired"):
-        RadarBranch(7, small_grid, second={"in_channels": 64})
+        RadarBranch(7, small_grid, **_with(paper_radar, {"second": {"in_channels": 64}}))
     with pytest.raises(ValueError, match="same length"):
-        SECOND(out_channels=(64, 128), layer_nums=(3, 5, 5))
+        SECOND(in_channels=64, out_channels=(64, 128), layer_nums=(3, 5, 5), layer_strides=(2, 2, 2))

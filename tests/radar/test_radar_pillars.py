@@ -151,9 +151,9 @@ def test_empty_inputs(tiny_grid):
         assert out.points.shape == (0, 10, 5) and out.num_points.shape == (0,) and out.coords.shape == (0, 4)
 
 
-def test_decorate_hand_example(vod_grid):
+def test_decorate_hand_example(vod_grid, paper_radar):
     # a 2-point pillar at x index 6 (x in [0.96, 1.12)) and y index 163 (y in [0.48, 0.64))
-    pfn = PillarFeatureNet(4, vod_grid)
+    pfn = PillarFeatureNet(4, vod_grid, paper_radar["pillar"]["feat_channels"])
     points = torch.tensor([[[1.0, 0.5, 0.0, 7.0], [1.1, 0.6, -1.0, 8.0]]])
     pillars = hard_pillarize(points, torch.ones(1, 2, dtype=torch.bool), vod_grid, 10, 100)
     assert pillars.coords.tolist() == [[0, 0, 163, 6]]
@@ -206,9 +206,10 @@ def test_scatter_places_features():
     assert torch.equal(bev, expected)
 
 
-def test_encoder_shape_empty_frames_and_batch_independence(tiny_grid, random_batch):
+def test_encoder_shape_empty_frames_and_batch_independence(tiny_grid, random_batch, paper_radar):
     torch.manual_seed(0)
-    enc = PillarEncoder(7, tiny_grid, max_points_per_pillar=5, max_pillars=(30, 60)).eval()
+    enc = PillarEncoder(7, tiny_grid, **{**paper_radar["pillar"], "max_points_per_pillar": 5,
+                                          "max_pillars": (30, 60)}).eval()
     points, mask = random_batch(tiny_grid, [120, 0, 40], seed=4)
     bev = enc(points, mask)
     assert bev.shape == (3, enc.out_channels, 20, 20) and enc.out_channels == 64
@@ -223,8 +224,8 @@ def test_encoder_shape_empty_frames_and_batch_independence(tiny_grid, random_bat
     torch.testing.assert_close(enc(other, other_mask)[0], bev[0])
 
 
-def test_encoder_all_empty_batch_train_and_eval(tiny_grid):
-    enc = PillarEncoder(7, tiny_grid)
+def test_encoder_all_empty_batch_train_and_eval(tiny_grid, paper_radar):
+    enc = PillarEncoder(7, tiny_grid, **paper_radar["pillar"])
     for train in (True, False):
         enc.train(train)
         bev = enc(torch.zeros(2, 3, 7), torch.zeros(2, 3, dtype=torch.bool))
@@ -232,8 +233,9 @@ def test_encoder_all_empty_batch_train_and_eval(tiny_grid):
     assert int(enc.pfn.pfn_layers[0].norm.num_batches_tracked) == 0
 
 
-def test_train_and_eval_pillar_caps(tiny_grid, random_batch):
-    enc = PillarEncoder(7, tiny_grid, max_pillars=(5, 8))
+def test_train_and_eval_pillar_caps(tiny_grid, random_batch, paper_radar):
+    pillar = paper_radar["pillar"]
+    enc = PillarEncoder(7, tiny_grid, **{**pillar, "max_pillars": (5, 8)})
     points, mask = random_batch(tiny_grid, [300, 300], margin=0.0, seed=6)
     enc.train()
     assert enc.pillar_cap == 5
@@ -241,13 +243,13 @@ def test_train_and_eval_pillar_caps(tiny_grid, random_batch):
     enc.eval()
     assert enc.pillar_cap == 8
     assert torch.bincount(enc.pillarize(points, mask).coords[:, 0].long()).tolist() == [8, 8]
-    assert PillarEncoder(7, tiny_grid, max_pillars=7).max_pillars == (7, 7)
+    assert PillarEncoder(7, tiny_grid, **{**pillar, "max_pillars": 7}).max_pillars == (7, 7)
     with pytest.raises(ValueError, match="max_pillars"):
-        PillarEncoder(7, tiny_grid, max_pillars=(1, 2, 3))
+        PillarEncoder(7, tiny_grid, **{**pillar, "max_pillars": (1, 2, 3)})
 
 
-def test_encoder_gradients_reach_pfn(tiny_grid, random_batch):
-    enc = PillarEncoder(7, tiny_grid).train()
+def test_encoder_gradients_reach_pfn(tiny_grid, random_batch, paper_radar):
+    enc = PillarEncoder(7, tiny_grid, **paper_radar["pillar"]).train()
     points, mask = random_batch(tiny_grid, [50, 20], seed=7)
     enc(points, mask).sum().backward()
     grad = enc.pfn.pfn_layers[0].linear.weight.grad
