@@ -44,7 +44,7 @@ def vt_inputs(cfg, device: torch.device, seed: int = 0):
     from lxl.testing import make_batch
 
     grid = build_grid(cfg)
-    strides = tuple(ImageEncoder(**{k: v for k, v in cfg.image.items() if k != "checkpoint"}).strides)
+    strides = tuple(ImageEncoder(**{**cfg.image, "checkpoint": None}).strides)
     batch = make_batch(cfg, batch_size=1, seed=seed, num_points=RADAR_POINTS_PER_FRAME).to(device)
     h, w = batch.images.shape[-2:]
     g = torch.Generator().manual_seed(seed)
