@@ -16,7 +16,6 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from lxl import __version__
 from lxl.api import config_dir
 from lxl.build import build_model
 from lxl.data.pipeline import build_dataset, feature_stats
@@ -29,7 +28,15 @@ from lxl.harness import checkpoint as ckpt
 from lxl.harness import rundir
 from lxl.harness.config import ConfigError, check_run_config, flatten, resolved_container
 from lxl.harness.predict import evaluate_predictions, predict_split
-from lxl.harness.runtime import PRECISIONS, git_commit, make_tracker, pick_device, run_dir_of, visualise
+from lxl.harness.runtime import (
+    PRECISIONS,
+    git_commit,
+    make_tracker,
+    pick_device,
+    run_app,
+    run_dir_of,
+    visualise,
+)
 from lxl.io import write_json_atomic
 
 log = logging.getLogger("lxl.harness.evaluate")
@@ -132,10 +139,7 @@ def _hydra_main(cfg: DictConfig):
 
 
 def main() -> None:
-    if "--version" in sys.argv[1:]:
-        print(f"lxl {__version__}")
-        return
-    _hydra_main()
+    run_app(_hydra_main)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ import logging
 import os
 import signal
 import subprocess
+import sys
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,8 @@ import torch.distributed as torch_dist
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
+
+from lxl import __version__
 
 log = logging.getLogger("lxl.harness")
 
@@ -90,6 +93,14 @@ def init_distributed(device_kind: str) -> DistInfo:
 def barrier(d: DistInfo) -> None:
     if d.world > 1:
         torch_dist.barrier()
+
+
+def run_app(hydra_main) -> None:
+    """The console entry of an lxl Hydra app: ``--version`` prints lxl's version, anything else goes to Hydra."""
+    if "--version" in sys.argv[1:]:
+        print(f"lxl {__version__}")
+        return
+    hydra_main()
 
 
 @functools.cache

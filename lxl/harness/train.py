@@ -21,7 +21,6 @@ import hydra
 import torch.distributed as torch_dist
 from omegaconf import DictConfig
 
-from lxl import __version__
 from lxl.api import config_dir
 from lxl.errors import DataFormatError
 from lxl.harness import rundir
@@ -34,6 +33,7 @@ from lxl.harness.runtime import (
     is_multirun,
     make_tracker,
     pick_device,
+    run_app,
     run_dir_of,
 )
 from lxl.harness.trainer import Trainer
@@ -143,10 +143,7 @@ def _hydra_main(cfg: DictConfig):
 
 
 def main() -> None:
-    if "--version" in sys.argv[1:]:
-        print(f"lxl {__version__}")
-        return
-    _hydra_main()
+    run_app(_hydra_main)
 
 
 if __name__ == "__main__":
