@@ -9,23 +9,24 @@ import torch
 from lxl.bench.lift import _vt_call, build_plugin, plugin_names, timed_impls, vt_inputs
 from lxl.view_transform import DEPTH, IMAGE_FEATS, RADAR_OCCUPANCY, RADAR_POINTS, VIEW_TRANSFORMS
 
-BUILT_IN = {"sampling", "depth_sampling", "depth_supervised", "crn_occupancy", "lxl_occupancy", "lss_splat"}
+# The six plugins of the paper's ablation: each has a fast path and its literal oracle (a new plugin need not).
+PAPER_PLUGINS = {"sampling", "depth_sampling", "depth_supervised", "crn_occupancy", "lxl_occupancy", "lss_splat"}
 
 
 def test_every_plugin_has_fast_literal_and_speedup(smoke_bench):
     res, _, _ = smoke_bench
     vt = res["view_transform"]
-    assert BUILT_IN <= set(VIEW_TRANSFORMS.names()) <= set(vt)
+    assert PAPER_PLUGINS <= set(VIEW_TRANSFORMS.names()) <= set(vt)
     for name, r in vt.items():
         assert r["impls"] == list(timed_impls(name).values()), name
         assert r["scope"] in ("lift", "forward"), name  # forward: a plugin without a height compression
         assert r["fast_ms"] > 0 and r["fast_fwd_bwd_ms"] > 0, name
         if len(r["impls"]) < 2:  # one implementation: nothing to compare with
-            assert math.isnan(r["literal_ms"]) and math.isnan(r["speedup"]) and name not in BUILT_IN, name
+            assert math.isnan(r["literal_ms"]) and math.isnan(r["speedup"]) and name not in PAPER_PLUGINS, name
             continue
         assert r["literal_ms"] > 0 and r["literal_fwd_bwd_ms"] > 0, name
         assert math.isclose(r["speedup"], r["literal_ms"] / r["fast_ms"], rel_tol=1e-6), name
-    for name in BUILT_IN:  # every built-in has a fast path and its literal oracle, and a height compression
+    for name in PAPER_PLUGINS:  # a fast path and its literal oracle, and a height compression
         assert vt[name]["impls"] == ["fast", "literal"] and vt[name]["scope"] == "lift", name
     lp = res["lss_pooling"]
     assert lp["fast_ms"] > 0 and lp["literal_ms"] > 0
@@ -33,7 +34,7 @@ def test_every_plugin_has_fast_literal_and_speedup(smoke_bench):
 
 
 def test_the_bench_times_the_registry():
-    assert plugin_names() == VIEW_TRANSFORMS.names() and BUILT_IN <= set(plugin_names())
+    assert plugin_names() == VIEW_TRANSFORMS.names() and PAPER_PLUGINS <= set(plugin_names())
 
 
 def test_timed_impls_are_the_first_two_of_the_contract(monkeypatch):
