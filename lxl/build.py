@@ -3,6 +3,8 @@ explicit arguments) and creates only what the chosen view transform needs."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from omegaconf import DictConfig, OmegaConf
 
 from lxl.fusion import FUSERS
@@ -34,21 +36,28 @@ def build_radar(cfg: DictConfig, grid: Grid) -> RadarBranch:
     return RadarBranch(in_features=len(cfg.dataset.features), grid=grid, **_plain(cfg.radar))
 
 
-def build_head(cfg: DictConfig, grid: Grid, in_channels: int) -> CenterHead:
+def head_kwargs(cfg: DictConfig, grid: Grid, classes: Sequence[str]) -> dict:
+    """:class:`~lxl.head.CenterHead`'s keyword arguments from ``cfg.head`` for ``grid`` and ``classes`` (the in
+    channels, classes and grid themselves excluded): ``post_center_margin`` becomes ``post_center_range``
+    (``grid.pcr`` grown by the margin), ``nms_sq_dist_thresholds`` keeps the thresholds of ``classes``; every other
+    key passes as it is."""
     h = _plain(cfg.head)
     margin = h.pop("post_center_margin")
     p = grid.pcr
-    post_center_range = (p[0] - margin[0], p[1] - margin[1], p[2] - margin[2],
-                         p[3] + margin[0], p[4] + margin[1], p[5] + margin[2])
-    classes = tuple(cfg.dataset.classes)
+    h["post_center_range"] = (p[0] - margin[0], p[1] - margin[1], p[2] - margin[2],
+                              p[3] + margin[0], p[4] + margin[1], p[5] + margin[2])
     thresholds = h.pop("nms_sq_dist_thresholds")
     missing = [c for c in classes if c not in thresholds]
     if missing:
         raise ValueError(f"head.nms_sq_dist_thresholds: no threshold for classes {missing}")
-    return CenterHead(
-        in_channels=in_channels, class_names=classes, grid=grid, post_center_range=post_center_range,
-        nms_sq_dist_thresholds={c: float(thresholds[c]) for c in classes}, **h,
-    )
+    h["nms_sq_dist_thresholds"] = {c: float(thresholds[c]) for c in classes}
+    return h
+
+
+def build_head(cfg: DictConfig, grid: Grid, in_channels: int) -> CenterHead:
+    """The detection head for ``cfg.dataset.classes`` on ``grid`` (values: :func:`head_kwargs`)."""
+    classes = tuple(cfg.dataset.classes)
+    return CenterHead(in_channels=in_channels, class_names=classes, grid=grid, **head_kwargs(cfg, grid, classes))
 
 
 def build_camera(cfg: DictConfig, grid: Grid) -> tuple[CameraBranch, bool]:

@@ -57,6 +57,19 @@ def grid_from_yaml(name: str = "vod", **fields) -> Grid:
     return dataclasses.replace(build_grid(compose([f"grid={name}"])), **fields)
 
 
+def head_from_yaml(in_channels: int, class_names, grid: Grid, cfg: DictConfig | None = None, **overrides):
+    """The :class:`~lxl.head.CenterHead` of ``cfg.head`` (default: the ``lxl_vod`` experiment, i.e. the paper's
+    ``conf/head/centerpoint.yaml``) for ``class_names`` on ``grid``, with keyword arguments ``overrides`` replaced
+    (e.g. ``tasks=...``, ``post_max_size=3``). Compose ``cfg`` once per test module: composing takes a while."""
+    from lxl.api import compose
+    from lxl.build import head_kwargs
+    from lxl.head import CenterHead
+
+    cfg = compose(["experiment=lxl_vod"]) if cfg is None else cfg
+    kwargs = {**head_kwargs(cfg, grid, tuple(class_names)), **overrides}
+    return CenterHead(in_channels, tuple(class_names), grid, **kwargs)
+
+
 def hand_rig(depth_bins: int = 30) -> HandRig:
     """The hand-made calibration rig of the view-transform and geometry tests (:class:`HandRig`)."""
     cam_T_radar = torch.tensor([[0.0, -1, 0, 0], [0, 0, -1, 1.0], [1, 0, 0, 0], [0, 0, 0, 1]])

@@ -11,7 +11,7 @@ from lxl.fusion.base import FUSERS, Fusion
 
 @FUSERS.register("concat")
 class ConcatFusion(Fusion):
-    def __init__(self, image_channels: int, radar_channels: int, out_channels: int, num_convs: int = 2) -> None:
+    def __init__(self, image_channels: int, radar_channels: int, out_channels: int, num_convs: int) -> None:
         super().__init__(image_channels, radar_channels, out_channels)
         layers: list[nn.Module] = []
         c = image_channels + radar_channels

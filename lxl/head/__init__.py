@@ -1,7 +1,6 @@
 """Detection head: CenterPoint as used by LXL (head module, targets, losses, box coder, circle NMS)."""
 
 from lxl.head.centerpoint import (
-    LXL_NMS_SQ_DIST_THRESHOLDS,
     CenterHead,
     SeparateHead,
     TaskOutput,
@@ -15,7 +14,6 @@ from lxl.head.targets import TaskTargets, build_targets, draw_heatmap_gaussian, 
 __all__ = [
     "CODE_FIELDS",
     "CODE_SIZE",
-    "LXL_NMS_SQ_DIST_THRESHOLDS",
     "CenterHead",
     "DecodedTask",
     "SeparateHead",

@@ -39,13 +39,6 @@ from lxl.types import Detections
 # Output channels of the box-code branches, in code order (lxl.head.coder.CODE_FIELDS).
 COMMON_HEAD_CHANNELS = {"reg": 2, "height": 1, "dim": 3, "rot": 2}
 
-# LXL's circle-NMS thresholds on the SQUARED BEV centre distance (m^2) per class (paper IV-B; MODEL.md 1.6).
-LXL_NMS_SQ_DIST_THRESHOLDS = {"Car": 4.0, "Pedestrian": 0.3, "Cyclist": 0.85, "Truck": 12.0}
-
-# Margin (x, y, z metres) by which the default post_center_range widens grid.pcr; gives LXL's VoD
-# (-5, -30.6, -6, 56.2, 30.6, 5) from the VoD range (0, -25.6, -3, 51.2, 25.6, 2).
-POST_CENTER_MARGIN = (5.0, 5.0, 3.0)
-
 
 def loss_key(task_name: str, kind: str) -> str:
     """The name of a head loss, e.g. ``"head/Car.heatmap"`` or ``"head/Car.bbox"``."""
@@ -113,8 +106,8 @@ class SeparateHead(nn.Module):
     """The per-task branches (mmdet3d ``SeparateHead``): heatmap, reg, height, dim, rot.
 
     Every branch is ``(num_conv - 1) x [conv k x k, head_conv, BN, ReLU]`` then a biased ``k x k`` conv to
-    its output width. Convs are Kaiming-initialised; the heatmap's last bias is ``init_bias`` (-2.19, so
-    the initial sigmoid is about 0.1).
+    its output width. Convs are Kaiming-initialised; the heatmap's last bias is ``init_bias`` (LXL's -2.19
+    makes the initial sigmoid about 0.1). :class:`CenterHead` passes every value (from ``conf/head``).
 
     Args:
         in_channels: width of the shared feature map.
@@ -125,8 +118,8 @@ class SeparateHead(nn.Module):
         init_bias: initial bias of the heatmap logits.
     """
 
-    def __init__(self, in_channels: int, num_classes: int, num_convs: Mapping[str, int], head_conv: int = 64,
-                 final_kernel: int = 3, init_bias: float = -2.19) -> None:
+    def __init__(self, in_channels: int, num_classes: int, num_convs: Mapping[str, int], head_conv: int,
+                 final_kernel: int, init_bias: float) -> None:
         super().__init__()
         widths = {**COMMON_HEAD_CHANNELS, "heatmap": num_classes}
 
@@ -167,10 +160,8 @@ def _common_head_convs(common_heads: Mapping[str, int | Sequence[int]] | None) -
 
 
 def _task_thresholds(tasks: tuple[tuple[str, ...], ...],
-                     thresholds: Mapping[str, float] | Sequence[float] | None) -> tuple[float, ...]:
+                     thresholds: Mapping[str, float] | Sequence[float]) -> tuple[float, ...]:
     """One squared-distance NMS threshold per task, from a per-class mapping or a per-task sequence."""
-    if thresholds is None:
-        thresholds = LXL_NMS_SQ_DIST_THRESHOLDS
     if isinstance(thresholds, Mapping):
         out = []
         for task in tasks:
@@ -184,14 +175,16 @@ def _task_thresholds(tasks: tuple[tuple[str, ...], ...],
                                  "NMS runs per task, so its classes need one value (or pass one value per task)")
             out.append(values.pop())
         return tuple(out)
-    if isinstance(thresholds, str) or len(thresholds) != len(tasks):
+    if thresholds is None or isinstance(thresholds, str) or len(thresholds) != len(tasks):
         raise ValueError(f"CenterHead.nms_sq_dist_thresholds: {thresholds!r}, expected a {{class: m^2}} mapping "
                          f"or one value per task ({len(tasks)} tasks)")
     return tuple(float(t) for t in thresholds)
 
 
 class CenterHead(nn.Module):
-    """CenterPoint head with LXL's configuration as defaults.
+    """CenterPoint head. The values come from ``conf/head/centerpoint.yaml`` (LXL's configuration), converted by
+    :func:`lxl.build.head_kwargs`; only the structure of mmdet3d's head (tasks, branch convs, code weights) has
+    defaults here.
 
     Args:
         in_channels: width of the BEV input (384 in LXL).
@@ -211,15 +204,14 @@ class CenterHead(nn.Module):
         code_weights: (8,) L1 weights of the code channels.
         loss_bbox_weight: weight of the L1 loss.
         score_threshold: keep detections with ``score > score_threshold``.
-        post_center_range: ``(x_min, y_min, z_min, x_max, y_max, z_max)`` for the decoded gravity centres;
-            default ``grid.pcr`` widened by ``POST_CENTER_MARGIN`` (LXL's VoD value for the VoD grid).
+        post_center_range: ``(x_min, y_min, z_min, x_max, y_max, z_max)`` for the decoded gravity centres
+            (the builder's: ``grid.pcr`` grown by ``head.post_center_margin``).
         max_num: top-K candidates per task and frame taken from the heatmap (mmdet3d ``max_num``).
         pre_max_size: at most this many best candidates enter NMS (None: all). mmdet3d ignores it for circle
-            NMS; with LXL's ``max_num=350`` the default 1000 is inert. For the paper's "top 1000", set
+            NMS; with LXL's ``max_num=350`` LXL's 1000 is inert. For the paper's "top 1000", set
             ``max_num=1000``.
         nms_sq_dist_thresholds: circle-NMS thresholds on the SQUARED centre distance (m^2), as a
-            ``{class: value}`` mapping (all classes of a task must agree) or one value per task;
-            default ``LXL_NMS_SQ_DIST_THRESHOLDS``.
+            ``{class: value}`` mapping (all classes of a task must agree) or one value per task.
         post_max_size: detections kept per task after NMS.
     """
 
@@ -230,23 +222,23 @@ class CenterHead(nn.Module):
         grid: Grid,
         tasks: Sequence[Sequence[str]] | None = None,
         *,
-        share_conv_channel: int = 64,
-        head_conv: int = 64,
-        num_heatmap_convs: int = 2,
+        share_conv_channel: int,
+        head_conv: int,
+        num_heatmap_convs: int,
         common_heads: Mapping[str, int | Sequence[int]] | None = None,
-        final_kernel: int = 3,
-        init_bias: float = -2.19,
-        gaussian_overlap: float = 0.1,
-        min_radius: int = 2,
-        max_objs: int = 500,
+        final_kernel: int,
+        init_bias: float,
+        gaussian_overlap: float,
+        min_radius: int,
+        max_objs: int,
         code_weights: Sequence[float] = (1.0,) * CODE_SIZE,
-        loss_bbox_weight: float = 0.25,
-        score_threshold: float = 0.1,
-        post_center_range: Sequence[float] | None = None,
-        max_num: int = 350,
-        pre_max_size: int | None = 1000,
-        nms_sq_dist_thresholds: Mapping[str, float] | Sequence[float] | None = None,
-        post_max_size: int = 83,
+        loss_bbox_weight: float,
+        score_threshold: float,
+        post_center_range: Sequence[float],
+        max_num: int,
+        pre_max_size: int | None,
+        nms_sq_dist_thresholds: Mapping[str, float] | Sequence[float],
+        post_max_size: int,
     ) -> None:
         super().__init__()
         self.class_names = tuple(str(c) for c in class_names)
@@ -261,11 +253,7 @@ class CenterHead(nn.Module):
         if len(code_weights) != CODE_SIZE:
             raise ValueError(f"CenterHead.code_weights: {len(code_weights)} values, expected {CODE_SIZE} "
                              "(reg 2 + height 1 + dim 3 + rot 2)")
-        if post_center_range is None:
-            mx, my, mz = POST_CENTER_MARGIN
-            x0, y0, z0, x1, y1, z1 = grid.pcr
-            post_center_range = (x0 - mx, y0 - my, z0 - mz, x1 + mx, y1 + my, z1 + mz)
-        if len(post_center_range) != 6:
+        if post_center_range is None or len(post_center_range) != 6:
             raise ValueError(f"CenterHead.post_center_range: {post_center_range}, expected 6 floats "
                              "(x_min, y_min, z_min, x_max, y_max, z_max)")
         self.grid = grid

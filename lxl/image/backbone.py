@@ -3,7 +3,7 @@
 LXL (Xiong et al., IEEE T-IV 2023, Sec. III-B "Image Branch") uses the YOLOX-S backbone (``deepen_factor=0.33``,
 ``widen_factor=0.5``) pre-trained on COCO and frozen. The module and attribute names below follow
 ``mmdet/models/backbones/csp_darknet.py`` and ``mmdet/models/layers/csp_layer.py`` exactly (see
-``docs/model.md`` §2), so that ``CSPDarknet().state_dict()`` has the keys of an mmdet YOLOX checkpoint with the
+``docs/model.md`` §2), so that ``CSPDarknet(...).state_dict()`` has the keys of an mmdet YOLOX checkpoint with the
 ``backbone.`` prefix stripped (``stem.conv.conv.weight``, ``stage2.1.blocks.0.conv2.bn.running_mean``, ...).
 
 Shapes: (B, 3, H, W) -> C3, C4, C5 = (B, 128, H/8, W/8), (B, 256, H/16, W/16), (B, 512, H/32, W/32) for YOLOX-S.
@@ -175,8 +175,9 @@ class CSPDarknet(nn.Module):
     """YOLOX CSPDarknet backbone: Focus stem, then stages of [stride-2 conv, (SPP), CSPLayer].
 
     Layer ``i`` of ``layers = ("stem", "stage1", ..., "stage4")`` has stride ``2 ** (i + 1)``; with
-    ``out_indices=(2, 3, 4)`` the outputs are at strides 8, 16 and 32. YOLOX-S (the defaults) gives 128, 256 and 512
-    channels; the "small" preset ``widen_factor=0.125`` gives 32, 64 and 128.
+    ``out_indices=(2, 3, 4)`` the outputs are at strides 8, 16 and 32. YOLOX-S (``deepen_factor=0.33``,
+    ``widen_factor=0.5``, set in ``conf/image/yolox_s.yaml``) gives 128, 256 and 512 channels; the "small" preset
+    ``widen_factor=0.125`` gives 32, 64 and 128.
 
     Args:
         deepen_factor: multiplies the number of bottlenecks per CSPLayer: ``max(round(n * deepen_factor), 1)``.
@@ -191,7 +192,7 @@ class CSPDarknet(nn.Module):
         strides: stride of each returned map.
     """
 
-    def __init__(self, deepen_factor: float = 0.33, widen_factor: float = 0.5, out_indices: tuple[int, ...] = (2, 3, 4),
+    def __init__(self, deepen_factor: float, widen_factor: float, out_indices: tuple[int, ...] = (2, 3, 4),
                  arch: str = "P5", spp_kernal_sizes: tuple[int, ...] = (5, 9, 13)) -> None:
         super().__init__()
         if arch not in ARCH_SETTINGS:

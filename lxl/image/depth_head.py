@@ -35,11 +35,11 @@ class DepthHead(nn.Module):
 
     Args:
         in_channels: C of every input level (C_I, 384 in LXL).
-        depth_bins: D.
-        num_levels: L, the number of input levels.
+        depth_bins: D (``grid.depth_bins``, 60 in LXL).
+        num_levels: L, the number of input levels (the encoder's strides, 3 in LXL).
     """
 
-    def __init__(self, in_channels: int, depth_bins: int = 60, num_levels: int = 3) -> None:
+    def __init__(self, in_channels: int, depth_bins: int, num_levels: int) -> None:
         super().__init__()
         self.in_channels = int(in_channels)
         self.depth_bins = int(depth_bins)

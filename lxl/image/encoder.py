@@ -4,9 +4,9 @@ Shapes: (B, 3, H, W) -> [(B, C_I, H/8, W/8), (B, C_I, H/16, W/16), (B, C_I, H/32
 not multiples of 32). B may be B*N cameras: flatten with ``einops.rearrange(x, "b n c h w -> (b n) c h w")`` first.
 
 The constructor takes plain numbers, strings and bools named as in ``conf/image/yolox_s.yaml``, so that
-``ImageEncoder(**cfg.image)`` works. Defaults build LXL's YOLOX-S + ``input_proj`` (128 -> 384), randomly
-initialised and trainable; with ``checkpoint=<yolox_s .pth>`` the default ``freeze="auto"`` freezes backbone and neck
-with ``norm_eval=False``, as LXL does.
+``ImageEncoder(**cfg.image)`` works; the values live in that file only (no defaults here but ``arch``, which it does
+not set). It holds LXL's YOLOX-S + ``input_proj`` (128 -> 384), randomly initialised and trainable; with
+``checkpoint=<yolox_s .pth>`` its ``freeze: auto`` freezes backbone and neck with ``norm_eval: false``, as LXL does.
 
 Input convention: the COCO YOLOX weights were trained on BGR 0-255 images without mean/std; LXL nevertheless feeds
 VoD-normalised images (``lxl.data.torch_data.normalize_images``) into the frozen backbone.
@@ -31,7 +31,6 @@ class ImageEncoder(nn.Module):
     Args:
         deepen_factor: CSPDarknet depth multiplier (YOLOX-S 0.33).
         widen_factor: CSPDarknet width multiplier (YOLOX-S 0.5; the "small" preset 0.125).
-        arch: CSPDarknet arch, ``"P5"`` (3 outputs at strides 8/16/32) or ``"P6"``.
         neck_channels: YOLOXPAFPN out_channels (YOLOX-S 128).
         num_csp_blocks: bottlenecks per neck CSPLayer; None = ``max(round(3 * deepen_factor), 1)`` (1 for YOLOX-S).
         channels: C_I of the shared 1x1 projection (LXL 384); None = no projection (C_I = neck_channels).
@@ -39,6 +38,7 @@ class ImageEncoder(nn.Module):
         freeze: freeze backbone and neck (the projection stays trainable): True, False, or ``"auto"`` = freeze iff a
             checkpoint is given.
         norm_eval: when frozen, pin the frozen BatchNorms to eval mode (see :mod:`lxl.image.pretrained`).
+        arch: CSPDarknet arch, ``"P5"`` (3 outputs at strides 8/16/32, LXL's) or ``"P6"``.
 
     Attributes:
         backbone: the :class:`CSPDarknet`.
@@ -50,9 +50,9 @@ class ImageEncoder(nn.Module):
         load_report: the :class:`LoadReport` when a checkpoint was loaded, else None.
     """
 
-    def __init__(self, deepen_factor: float = 0.33, widen_factor: float = 0.5, arch: str = "P5",
-                 neck_channels: int = 128, num_csp_blocks: int | None = None, channels: int | None = 384,
-                 checkpoint: str | None = None, freeze: bool | str = "auto", norm_eval: bool = False) -> None:
+    def __init__(self, deepen_factor: float, widen_factor: float, neck_channels: int, num_csp_blocks: int | None,
+                 channels: int | None, checkpoint: str | None, freeze: bool | str, norm_eval: bool,
+                 arch: str = "P5") -> None:
         super().__init__()
         if freeze == "auto":
             freeze = checkpoint is not None

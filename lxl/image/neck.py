@@ -37,8 +37,7 @@ class YOLOXPAFPN(nn.Module):
         out_channels: channels of every output map.
     """
 
-    def __init__(self, in_channels: Sequence[int] = (128, 256, 512), out_channels: int = 128,
-                 num_csp_blocks: int = 1) -> None:
+    def __init__(self, in_channels: Sequence[int], out_channels: int, num_csp_blocks: int) -> None:
         super().__init__()
         self.in_channels: tuple[int, ...] = tuple(int(c) for c in in_channels)
         self.out_channels = int(out_channels)

@@ -5,9 +5,12 @@ import math
 import pytest
 import torch
 
-from lxl.head import CenterHead, TaskOutput, decode
+from lxl.api import compose
+from lxl.head import TaskOutput, decode
 from lxl.head.coder import cells_to_metres, metres_to_cells
-from lxl.testing import grid_from_yaml
+from lxl.testing import grid_from_yaml, head_from_yaml
+
+CFG = compose(["experiment=lxl_vod"])  # the paper's head (conf/head/centerpoint.yaml)
 
 VOD = grid_from_yaml(pcr=(0.0, -25.6, -3.0, 51.2, 25.6, 2.0))
 CLASSES = ("Car", "Pedestrian", "Cyclist")
@@ -44,7 +47,7 @@ def test_cells_metres_round_trip_and_axes():
 
 
 def test_encode_decode_round_trip():
-    head = CenterHead(8, CLASSES, VOD)
+    head = head_from_yaml(8, CLASSES, VOD, CFG)
     frame0 = torch.tensor([
         [10.03, 1.17, -0.71, 3.9, 1.6, 1.5, 0.3],  # Car
         [30.55, -12.3, -1.2, 4.4, 1.8, 1.6, -2.9],  # Car
@@ -70,8 +73,8 @@ def test_encode_decode_round_trip():
 
 
 def test_round_trip_with_multi_class_tasks():
-    head = CenterHead(8, CLASSES, VOD, tasks=(("Cyclist", "Car"), ("Pedestrian",)),
-                      nms_sq_dist_thresholds=(4.0, 0.3))
+    head = head_from_yaml(8, CLASSES, VOD, CFG, tasks=(("Cyclist", "Car"), ("Pedestrian",)),
+                          nms_sq_dist_thresholds=(4.0, 0.3))
     boxes = torch.tensor([[10.0, 1.0, -1.0, 3.9, 1.6, 1.5, 0.0], [20.0, 1.0, -1.0, 1.9, 0.8, 1.5, 0.0],
                           [30.0, 1.0, -1.0, 0.8, 0.6, 1.7, 0.0]])
     labels = torch.tensor([0, 2, 1])
@@ -128,7 +131,7 @@ def test_decode_top_k_over_classes_and_cells():
 
 
 def test_predict_applies_per_task_nms_and_thresholds():
-    head = CenterHead(8, ("Car", "Pedestrian"), VOD)
+    head = head_from_yaml(8, ("Car", "Pedestrian"), VOD, CFG)
     # two peaks 3 cells = 0.96 m apart in each task: cars merge (0.92 <= 4), pedestrians stay (0.92 > 0.3)
     car = single_peak_outputs(((80, 30), (80, 33)), (2.0, 1.0))
     ped = single_peak_outputs(((80, 30), (80, 33)), (2.0, 1.0))
@@ -140,7 +143,7 @@ def test_predict_applies_per_task_nms_and_thresholds():
 
 
 def test_predict_post_max_size_and_score_threshold():
-    head = CenterHead(8, ("Car",), VOD, post_max_size=3, score_threshold=0.5)
+    head = head_from_yaml(8, ("Car",), VOD, CFG, post_max_size=3, score_threshold=0.5)
     cells = tuple((10 + 20 * i, 10) for i in range(6))
     heat, code = single_peak_outputs(cells, (5.0, 4.0, 3.0, 2.0, 1.0, -1.0))
     (d,) = head.predict([TaskOutput(heat, code[:, 0:2], code[:, 2:3], code[:, 3:6], code[:, 6:8])])

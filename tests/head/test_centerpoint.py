@@ -1,13 +1,18 @@
 """CenterHead structure, initialisation, gradients, loss names and configuration checks."""
 
 import dataclasses
+import inspect
 
 import pytest
 import torch
 from torch import nn
 
-from lxl.head import LXL_NMS_SQ_DIST_THRESHOLDS, CenterHead, TaskOutput, loss_key
-from lxl.testing import grid_from_yaml
+from lxl.api import compose
+from lxl.build import head_kwargs
+from lxl.head import CenterHead, TaskOutput, loss_key
+from lxl.testing import grid_from_yaml, head_from_yaml
+
+CFG = compose(["experiment=lxl_vod"])  # the paper's head (conf/head/centerpoint.yaml)
 
 VOD = grid_from_yaml(pcr=(0.0, -25.6, -3.0, 51.2, 25.6, 2.0))
 TJ4D = grid_from_yaml(pcr=(0.0, -39.68, -4.0, 69.12, 39.68, 2.0))
@@ -17,7 +22,7 @@ CLASSES = ("Car", "Pedestrian", "Cyclist")
 
 def small_head(**kw):
     torch.manual_seed(0)
-    return CenterHead(8, CLASSES, SMALL, **kw)
+    return head_from_yaml(8, CLASSES, SMALL, CFG, **kw)
 
 
 def small_gt():
@@ -28,7 +33,7 @@ def small_gt():
 
 
 def test_structure_matches_centerpoint():
-    head = CenterHead(384, CLASSES, VOD)
+    head = head_from_yaml(384, CLASSES, VOD, CFG)
     assert len(head.task_heads) == 3 and head.tasks == (("Car",), ("Pedestrian",), ("Cyclist",))
     sc = head.shared_conv
     assert (sc.conv.in_channels, sc.conv.out_channels, sc.conv.kernel_size, sc.conv.bias) == (384, 64, (3, 3), None)
@@ -49,20 +54,20 @@ def test_structure_matches_centerpoint():
 
 
 def test_kaiming_fan_out_init():
-    head = CenterHead(384, CLASSES, VOD)
+    head = head_from_yaml(384, CLASSES, VOD, CFG)
     w = head.task_heads[0].reg[0].conv.weight  # fan_out = 64 * 3 * 3
     assert w.std().item() == pytest.approx((2.0 / (64 * 9)) ** 0.5, rel=0.05)
 
 
 def test_common_heads_num_conv_and_channels():
-    head = CenterHead(8, CLASSES, SMALL, common_heads={"reg": (2, 3), "height": 1, "dim": [3, 1], "rot": (2, 2)},
-                      num_heatmap_convs=1)
+    head = head_from_yaml(8, CLASSES, SMALL, CFG, common_heads={"reg": (2, 3), "height": 1, "dim": [3, 1],
+                                                             "rot": (2, 2)}, num_heatmap_convs=1)
     t = head.task_heads[0]
     assert (len(t.reg), len(t.height), len(t.dim), len(t.rot), len(t.heatmap)) == (3, 2, 1, 2, 1)
     with pytest.raises(ValueError, match=r"common_heads\['dim'\]"):
-        CenterHead(8, CLASSES, SMALL, common_heads={"reg": 2, "height": 1, "dim": 4, "rot": 2})
+        head_from_yaml(8, CLASSES, SMALL, CFG, common_heads={"reg": 2, "height": 1, "dim": 4, "rot": 2})
     with pytest.raises(ValueError, match="keys"):
-        CenterHead(8, CLASSES, SMALL, common_heads={"reg": 2, "height": 1, "dim": 3, "rot": 2, "vel": 2})
+        head_from_yaml(8, CLASSES, SMALL, CFG, common_heads={"reg": 2, "height": 1, "dim": 3, "rot": 2, "vel": 2})
 
 
 def test_forward_shapes_and_frozen_outputs():
@@ -113,34 +118,45 @@ def test_predict_is_gradient_free_and_respects_post_max_size():
         assert int((d.labels == c).sum()) <= 5
 
 
-def test_lxl_defaults():
-    head = CenterHead(384, CLASSES, VOD)
+def test_lxl_values_from_the_config():
+    head = head_from_yaml(384, CLASSES, VOD, CFG)
     assert head.post_center_range == pytest.approx((-5.0, -30.6, -6.0, 56.2, 30.6, 5.0))
     assert head.nms_sq_dist_thresholds == (4.0, 0.3, 0.85)
     assert (head.max_num, head.pre_max_size, head.post_max_size, head.score_threshold) == (350, 1000, 83, 0.1)
     assert (head.min_radius, head.gaussian_overlap, head.max_objs) == (2, 0.1, 500)
     assert head.code_weights == (1.0,) * 8 and head.loss_bbox_weight == 0.25
-    tj4d = CenterHead(8, ("Car", "Pedestrian", "Cyclist", "Truck"), TJ4D)
+    tj4d = head_from_yaml(8, ("Car", "Pedestrian", "Cyclist", "Truck"), TJ4D, CFG)
     assert tj4d.nms_sq_dist_thresholds == (4.0, 0.3, 0.85, 12.0)
     assert (TJ4D.ny, TJ4D.nx) == (248, 216)
-    assert LXL_NMS_SQ_DIST_THRESHOLDS["Truck"] == 12.0
+    assert CFG.head.nms_sq_dist_thresholds["Truck"] == 12.0
 
 
 def test_configuration_errors_are_specific():
     with pytest.raises(ValueError, match="partition"):
-        CenterHead(8, CLASSES, SMALL, tasks=(("Car",), ("Pedestrian",)))
+        head_from_yaml(8, CLASSES, SMALL, CFG, tasks=(("Car",), ("Pedestrian",)))
     with pytest.raises(ValueError, match="partition"):
-        CenterHead(8, CLASSES, SMALL, tasks=(("Car", "Pedestrian"), ("Pedestrian", "Cyclist")))
+        head_from_yaml(8, CLASSES, SMALL, CFG, tasks=(("Car", "Pedestrian"), ("Pedestrian", "Cyclist")))
     with pytest.raises(ValueError, match="code_weights"):
-        CenterHead(8, CLASSES, SMALL, code_weights=(1.0,) * 10)
+        head_from_yaml(8, CLASSES, SMALL, CFG, code_weights=(1.0,) * 10)
     with pytest.raises(ValueError, match=r"no threshold for \['Van'\]"):
-        CenterHead(8, ("Car", "Van"), SMALL)
+        CenterHead(8, ("Car", "Van"), SMALL, **head_kwargs(CFG, SMALL, CLASSES))  # thresholds of the paper's classes
     with pytest.raises(ValueError, match="mixes thresholds"):
-        CenterHead(8, CLASSES, SMALL, tasks=(("Car", "Cyclist"), ("Pedestrian",)))
+        head_from_yaml(8, CLASSES, SMALL, CFG, tasks=(("Car", "Cyclist"), ("Pedestrian",)))
     with pytest.raises(ValueError, match="one value per task"):
-        CenterHead(8, CLASSES, SMALL, nms_sq_dist_thresholds=(4.0, 0.3))
+        head_from_yaml(8, CLASSES, SMALL, CFG, nms_sq_dist_thresholds=(4.0, 0.3))
     with pytest.raises(ValueError, match="post_center_range"):
-        CenterHead(8, CLASSES, SMALL, post_center_range=(0.0, 1.0))
+        head_from_yaml(8, CLASSES, SMALL, CFG, post_center_range=(0.0, 1.0))
+    with pytest.raises(ValueError, match="post_center_range: None"):
+        head_from_yaml(8, CLASSES, SMALL, CFG, post_center_range=None)
+    with pytest.raises(ValueError, match="nms_sq_dist_thresholds: None"):
+        head_from_yaml(8, CLASSES, SMALL, CFG, nms_sq_dist_thresholds=None)
+
+
+def test_the_config_values_have_no_code_defaults():
+    params = inspect.signature(CenterHead).parameters
+    keys = head_kwargs(CFG, SMALL, CLASSES)
+    assert {"post_center_range", "nms_sq_dist_thresholds", "max_num", "pre_max_size"} <= set(keys)
+    assert [k for k in keys if params[k].default is not inspect.Parameter.empty] == []
 
 
 def test_task_output_is_a_plain_dataclass():

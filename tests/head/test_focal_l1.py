@@ -5,8 +5,11 @@ import math
 import pytest
 import torch
 
-from lxl.head import CenterHead, bbox_l1_loss, clip_sigmoid, gaussian_focal_loss, heatmap_loss
-from lxl.testing import grid_from_yaml
+from lxl.api import compose
+from lxl.head import bbox_l1_loss, clip_sigmoid, gaussian_focal_loss, heatmap_loss
+from lxl.testing import grid_from_yaml, head_from_yaml
+
+CFG = compose(["experiment=lxl_vod"])  # the paper's head (conf/head/centerpoint.yaml)
 
 SMALL = grid_from_yaml(pcr=(0.0, -6.4, -3.0, 12.8, 6.4, 2.0))  # 40 x 40 cells of 0.32 m
 
@@ -77,7 +80,7 @@ def test_l1_without_objects_is_zero_and_ignores_nan_targets():
 
 def test_losses_stay_fp32_under_autocast():
     torch.manual_seed(0)
-    head = CenterHead(8, ("Car", "Pedestrian"), SMALL)
+    head = head_from_yaml(8, ("Car", "Pedestrian"), SMALL, CFG)
     gt = [torch.tensor([[4.0, 0.0, -1.0, 3.9, 1.6, 1.5, 0.2], [8.0, 2.0, -1.0, 0.8, 0.6, 1.7, 0.0]])]
     labels = [torch.tensor([0, 1])]
     with torch.autocast("cpu", dtype=torch.bfloat16):

@@ -5,9 +5,12 @@ import math
 import pytest
 import torch
 
-from lxl.head import CenterHead, build_targets, draw_heatmap_gaussian, gaussian_radius
+from lxl.api import compose
+from lxl.head import build_targets, draw_heatmap_gaussian, gaussian_radius
 from lxl.head.coder import CODE_FIELDS
-from lxl.testing import grid_from_yaml
+from lxl.testing import grid_from_yaml, head_from_yaml
+
+CFG = compose(["experiment=lxl_vod"])  # the paper's head (conf/head/centerpoint.yaml)
 
 VOD = grid_from_yaml(pcr=(0.0, -25.6, -3.0, 51.2, 25.6, 2.0))
 CLASSES = ("Car", "Pedestrian", "Cyclist")
@@ -157,7 +160,7 @@ def test_targets_max_objs_truncates():
 
 
 def test_targets_batch_with_an_empty_frame():
-    head = CenterHead(8, CLASSES, VOD)
+    head = head_from_yaml(8, CLASSES, VOD, CFG)
     gt_boxes = [torch.tensor([box(10.0, 1.0)]), torch.zeros(0, 7)]
     gt_labels = [torch.tensor([0]), torch.zeros(0, dtype=torch.long)]
     t_car, t_ped, t_cyc = head.get_targets(gt_boxes, gt_labels)

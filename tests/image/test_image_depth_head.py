@@ -12,7 +12,7 @@ def feats(c=16, b=2):
 
 
 def test_probabilities_sum_to_one_over_depth_and_are_fp32():
-    head = DepthHead(16, depth_bins=60)
+    head = DepthHead(16, depth_bins=60, num_levels=3)
     out = head(feats())
     assert [tuple(p.shape) for p in out.probs] == [(2, 60, 12, 20), (2, 60, 6, 10), (2, 60, 3, 5)]
     probs_, logits_ = out  # unpacks as (probs, logits)
@@ -24,7 +24,7 @@ def test_probabilities_sum_to_one_over_depth_and_are_fp32():
 
 
 def test_softmax_stays_fp32_under_autocast():
-    head = DepthHead(16, depth_bins=60)
+    head = DepthHead(16, depth_bins=60, num_levels=3)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         out = head(feats())
     for probs in out.probs:
@@ -33,7 +33,7 @@ def test_softmax_stays_fp32_under_autocast():
 
 
 def test_one_conv_per_level_matches_a_literal_conv():
-    head = DepthHead(16, depth_bins=8)
+    head = DepthHead(16, depth_bins=8, num_levels=3)
     x = feats()
     assert len(head.convs) == 3 and head.convs[0] is not head.convs[1]
     for conv, xi, logits in zip(head.convs, x, head(x).logits):

@@ -1,22 +1,25 @@
 """ImageEncoder: backbone -> neck -> shared projection, built from plain config values."""
 
+import inspect
 from pathlib import Path
 
 import pytest
 import torch
-import yaml
+from omegaconf import OmegaConf
 from torch import nn
 
+from lxl.api import compose
 from lxl.image import YOLOXPAFPN, CSPDarknet, ImageEncoder
 
-SMALL = {"deepen_factor": 0.33, "widen_factor": 0.125, "neck_channels": 32, "channels": 48}
-CONF = Path(__file__).resolve().parents[2] / "conf" / "image" / "yolox_s.yaml"
+#: The paper's image branch (conf/image/yolox_s.yaml): YOLOX-S, 384-channel projection, no checkpoint.
+PAPER = OmegaConf.to_container(compose(["experiment=lxl_vod"]).image, resolve=True)
+SMALL = {**PAPER, "deepen_factor": 0.33, "widen_factor": 0.125, "neck_channels": 32, "channels": 48}
 
 
 @pytest.fixture
 def small_checkpoint(tmp_path) -> tuple[Path, YOLOXPAFPN]:
     ref_b = CSPDarknet(deepen_factor=0.33, widen_factor=0.125)
-    ref_n = YOLOXPAFPN(ref_b.out_channels, 32)
+    ref_n = YOLOXPAFPN(ref_b.out_channels, 32, num_csp_blocks=1)
     for p in list(ref_b.parameters()) + list(ref_n.parameters()):
         nn.init.normal_(p)
     state = {**{f"backbone.{k}": v for k, v in ref_b.state_dict().items()},
@@ -36,17 +39,18 @@ def test_shapes_strides_and_channels():
 
 
 def test_defaults_are_lxl_yolox_s_with_384_channel_projection():
-    enc = ImageEncoder()
+    enc = ImageEncoder(**PAPER)
     assert enc.backbone.out_channels == (128, 256, 512) and enc.neck.out_channels == 128
     assert enc.out_channels == 384 and enc.proj.proj.weight.shape == (384, 128, 1, 1)
     assert not enc.frozen and all(p.requires_grad for p in enc.parameters()) and enc.load_report is None
 
 
-@pytest.mark.skipif(not CONF.is_file(), reason="conf/image/yolox_s.yaml not present")
 def test_builds_from_the_image_config_keys():
-    cfg = yaml.safe_load(CONF.read_text())
+    cfg = compose(["experiment=lxl_vod"]).image  # the composed node, as build_camera passes it
     enc = ImageEncoder(**cfg)
-    assert enc.out_channels == cfg["channels"] and enc.neck.out_channels == cfg["neck_channels"]
+    assert enc.out_channels == cfg.channels and enc.neck.out_channels == cfg.neck_channels
+    params = inspect.signature(ImageEncoder).parameters
+    assert [k for k in cfg if params[k].default is not inspect.Parameter.empty] == []  # the YAML is the one place
 
 
 def test_no_projection():
@@ -56,7 +60,7 @@ def test_no_projection():
 
 def test_checkpoint_auto_freezes_and_norm_eval_survives_parent_train(small_checkpoint):
     path, ref_n = small_checkpoint
-    enc = ImageEncoder(**SMALL, checkpoint=str(path), norm_eval=True)  # freeze="auto"
+    enc = ImageEncoder(**{**SMALL, "checkpoint": str(path), "norm_eval": True})  # freeze: auto
     assert enc.frozen and enc.load_report is not None and enc.load_report.ok
     assert torch.equal(enc.neck.out_convs[0].conv.weight, ref_n.out_convs[0].conv.weight)
     trainable = {n for n, p in enc.named_parameters() if p.requires_grad}
@@ -66,16 +70,16 @@ def test_checkpoint_auto_freezes_and_norm_eval_survives_parent_train(small_check
 
 
 def test_checkpoint_without_freeze_stays_trainable(small_checkpoint):
-    enc = ImageEncoder(**SMALL, checkpoint=str(small_checkpoint[0]), freeze=False)
+    enc = ImageEncoder(**{**SMALL, "checkpoint": str(small_checkpoint[0]), "freeze": False})
     assert not enc.frozen and all(p.requires_grad for p in enc.parameters())
 
 
 def test_errors():
     with pytest.raises(ValueError, match="norm_eval=True only applies to a frozen backbone"):
-        ImageEncoder(**SMALL, norm_eval=True)
+        ImageEncoder(**{**SMALL, "norm_eval": True})
     with pytest.raises(ValueError, match="freeze: expected true, false or 'auto'"):
-        ImageEncoder(**SMALL, freeze="yes")
+        ImageEncoder(**{**SMALL, "freeze": "yes"})
     with pytest.raises(ValueError, match="rearrange"):
         ImageEncoder(**SMALL)(torch.zeros(1, 1, 3, 64, 64))
     with pytest.raises(FileNotFoundError, match="missing.pth"):
-        ImageEncoder(**SMALL, checkpoint="/nonexistent/missing.pth")
+        ImageEncoder(**{**SMALL, "checkpoint": "/nonexistent/missing.pth"})

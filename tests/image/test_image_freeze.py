@@ -63,7 +63,7 @@ def test_norm_eval_false_updates_running_stats_as_lxl():
 
 
 def test_frozen_module_survives_deepcopy_pickle_and_eval_switches():
-    neck = freeze(YOLOXPAFPN((32, 64, 128), 32), norm_eval=True)
+    neck = freeze(YOLOXPAFPN((32, 64, 128), 32, num_csp_blocks=1), norm_eval=True)
     clone = copy.deepcopy(neck).train()
     assert all(not bn.training for bn in batch_norms(clone))
     buf = io.BytesIO()

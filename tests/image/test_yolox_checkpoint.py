@@ -12,7 +12,7 @@ SMALL = {"deepen_factor": 0.33, "widen_factor": 0.125}
 
 def small_modules() -> tuple[CSPDarknet, YOLOXPAFPN]:
     backbone = CSPDarknet(**SMALL)
-    return backbone, YOLOXPAFPN(backbone.out_channels, 32)
+    return backbone, YOLOXPAFPN(backbone.out_channels, 32, num_csp_blocks=1)
 
 
 def random_state(module: torch.nn.Module, prefix: str, gen: torch.Generator) -> dict[str, torch.Tensor]:
@@ -117,12 +117,12 @@ def test_checkpoint_of_another_model_is_explained(tmp_path):
     assert str(path) in str(err.value)
 
 
-def test_yolox_s_size_fake_checkpoint_round_trip(tmp_path):
-    backbone, neck = CSPDarknet(), YOLOXPAFPN()
+def test_yolox_s_size_fake_checkpoint_round_trip(tmp_path, yolox_s):
+    backbone, neck = yolox_s()
     gen = torch.Generator().manual_seed(1)
     state = {**random_state(backbone, "backbone.", gen), **random_state(neck, "neck.", gen)}
     path = write_checkpoint(tmp_path / "yolox_s_fake.pth", state)
-    fresh_b, fresh_n = CSPDarknet(), YOLOXPAFPN()
+    fresh_b, fresh_n = yolox_s()
     report = load_yolox_checkpoint(fresh_b, fresh_n, path)
     assert report.loaded == {"backbone.": 210, "neck.": 162}
     assert torch.equal(fresh_n.out_convs[2].conv.weight, state["neck.out_convs.2.conv.weight"])

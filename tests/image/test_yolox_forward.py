@@ -21,9 +21,9 @@ def identity_bn(module: torch.nn.Module) -> None:
 
 
 @torch.no_grad()
-def test_yolox_s_paper_size_shapes():
+def test_yolox_s_paper_size_shapes(yolox_s):
     """VoD paper input 1216 x 1952 (1936 padded to a multiple of 32): 128 channels at 152x244, 76x122, 38x61."""
-    backbone, neck = CSPDarknet().eval(), YOLOXPAFPN().eval()
+    backbone, neck = (m.eval() for m in yolox_s())
     feats = backbone(torch.randn(1, 3, 1216, 1952))
     assert [tuple(f.shape) for f in feats] == [(1, 128, 152, 244), (1, 256, 76, 122), (1, 512, 38, 61)]
     outs = neck(feats)
@@ -36,7 +36,7 @@ def test_yolox_s_paper_size_shapes():
                                           ((304, 484), [(38, 61), (19, 31), (10, 16)])])
 def test_small_preset_shapes_including_non_multiple_of_32(hw, expected):
     backbone = CSPDarknet(**SMALL).eval()
-    neck = YOLOXPAFPN(backbone.out_channels, 32).eval()
+    neck = YOLOXPAFPN(backbone.out_channels, 32, num_csp_blocks=1).eval()
     feats = backbone(torch.randn(2, 3, *hw))
     assert [f.shape[1] for f in feats] == [32, 64, 128]
     outs = neck(feats)
@@ -63,8 +63,8 @@ def test_focus_patch_order_tl_bl_tr_br():
     assert torch.allclose(out[0, :, 0, 0], F.silu(expected))
 
 
-def test_stem_is_focus_with_3x3_conv():
-    backbone = CSPDarknet()
+def test_stem_is_focus_with_3x3_conv(yolox_s):
+    backbone, _ = yolox_s()
     assert isinstance(backbone.stem, Focus)
     assert backbone.stem.conv.conv.kernel_size == (3, 3) and backbone.stem.conv.conv.stride == (1, 1)
     with pytest.raises(ValueError, match="even"):
@@ -91,7 +91,7 @@ def test_csp_layer_and_spp_oracles():
 def test_pafpn_dataflow_oracle():
     """The mmdet YOLOXPAFPN forward for 3 levels, written out literally."""
     torch.manual_seed(0)
-    neck = YOLOXPAFPN((8, 16, 32), 8).eval()
+    neck = YOLOXPAFPN((8, 16, 32), 8, num_csp_blocks=1).eval()
     c3, c4, c5 = torch.randn(1, 8, 16, 16), torch.randn(1, 16, 8, 8), torch.randn(1, 32, 4, 4)
 
     def up(t):
@@ -122,7 +122,7 @@ def test_backbone_returns_the_stage_outputs():
 
 
 def test_bad_inputs_are_named():
-    neck = YOLOXPAFPN((8, 16, 32), 8)
+    neck = YOLOXPAFPN((8, 16, 32), 8, num_csp_blocks=1)
     with pytest.raises(ValueError, match="expected 3 input levels"):
         neck([torch.zeros(1, 8, 4, 4)])
     with pytest.raises(ValueError, match="level 1"):

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from lxl.image import YOLOXPAFPN, CSPDarknet
+from lxl.image import CSPDarknet
 
 # ConvModule name -> (C_out, C_in, k), restated from MODEL.md §7.2 / §7.1 without looking at lxl.image.
 BACKBONE_CONVS = {
@@ -95,18 +95,17 @@ def conv_params(convs: dict[str, tuple[int, int, int]], prefix: str = "") -> int
     return sum(o * i * k * k + 2 * o for name, (o, i, k) in convs.items() if name.startswith(prefix))
 
 
-@pytest.mark.parametrize("module, table", [(CSPDarknet, BACKBONE_CONVS), (YOLOXPAFPN, NECK_CONVS)],
-                         ids=["backbone", "neck"])
-def test_state_dict_keys_and_shapes_equal_mmdet_table(module, table):
-    state = module().state_dict()
+@pytest.mark.parametrize("index, table", [(0, BACKBONE_CONVS), (1, NECK_CONVS)], ids=["backbone", "neck"])
+def test_state_dict_keys_and_shapes_equal_mmdet_table(index, table, yolox_s):
+    state = yolox_s()[index].state_dict()
     expected = expected_state(table)
     assert set(state) == set(expected), (sorted(set(state) - set(expected)), sorted(set(expected) - set(state)))
     for key, shape in expected.items():
         assert tuple(state[key].shape) == shape, key
 
 
-def test_spot_check_keys_from_checkpoint_issue_lists():
-    backbone, neck = CSPDarknet().state_dict(), YOLOXPAFPN().state_dict()
+def test_spot_check_keys_from_checkpoint_issue_lists(yolox_s):
+    backbone, neck = (m.state_dict() for m in yolox_s())
     assert backbone["stem.conv.conv.weight"].shape == (32, 12, 3, 3)
     assert backbone["stage1.0.conv.weight"].shape == (64, 32, 3, 3)
     assert backbone["stage1.1.main_conv.conv.weight"].shape == (32, 64, 1, 1)
@@ -121,8 +120,8 @@ def test_spot_check_keys_from_checkpoint_issue_lists():
     assert backbone["stem.conv.bn.num_batches_tracked"].dtype == torch.long
 
 
-def test_parameter_counts_per_stage_and_total():
-    backbone, neck = CSPDarknet(), YOLOXPAFPN()
+def test_parameter_counts_per_stage_and_total(yolox_s):
+    backbone, neck = yolox_s()
     assert conv_params(BACKBONE_CONVS) == YOLOX_S_BACKBONE_PARAMS
     assert conv_params(NECK_CONVS) == YOLOX_S_NECK_PARAMS
     for stage, n in YOLOX_S_STAGE_PARAMS.items():
@@ -132,16 +131,16 @@ def test_parameter_counts_per_stage_and_total():
     assert sum(p.numel() for p in neck.parameters()) == YOLOX_S_NECK_PARAMS
 
 
-def test_convmodule_norm_and_activation_settings():
-    for m in list(CSPDarknet().modules()) + list(YOLOXPAFPN().modules()):
+def test_convmodule_norm_and_activation_settings(yolox_s):
+    for m in [m for module in yolox_s() for m in module.modules()]:
         if isinstance(m, torch.nn.Conv2d):
             assert m.bias is None
         if isinstance(m, torch.nn.BatchNorm2d):
             assert m.momentum == 0.03 and m.eps == 0.001
 
 
-def test_identity_shortcuts_as_mmdet():
-    backbone, neck = CSPDarknet(), YOLOXPAFPN()
+def test_identity_shortcuts_as_mmdet(yolox_s):
+    backbone, neck = yolox_s()
     for stage in ("stage1", "stage2", "stage3"):
         assert all(b.add_identity for b in getattr(backbone, stage)[1].blocks)
     assert not backbone.stage4[2].blocks[0].add_identity
@@ -149,23 +148,24 @@ def test_identity_shortcuts_as_mmdet():
         assert not any(b.add_identity for layer in blocks for b in layer.blocks)
 
 
-def test_out_channels_and_strides():
-    assert CSPDarknet().out_channels == (128, 256, 512)
-    assert CSPDarknet().strides == (8, 16, 32)
-    assert CSPDarknet(widen_factor=0.125).out_channels == (32, 64, 128)
-    assert CSPDarknet(out_indices=(1, 2, 3, 4)).strides == (4, 8, 16, 32)
-    assert YOLOXPAFPN().out_channels == 128
+def test_out_channels_and_strides(yolox_s):
+    backbone, neck = yolox_s()
+    assert backbone.out_channels == (128, 256, 512)
+    assert backbone.strides == (8, 16, 32)
+    assert yolox_s(widen_factor=0.125)[0].out_channels == (32, 64, 128)
+    assert yolox_s(out_indices=(1, 2, 3, 4))[0].strides == (4, 8, 16, 32)
+    assert neck.out_channels == 128
 
 
 def test_depth_rule_and_p6():
     # num_blocks = max(round(n * deepen), 1): YOLOX-L (1.0) has 3 / 9 / 9 / 3 bottlenecks, P6 adds a 5th stage
     large = CSPDarknet(deepen_factor=1.0, widen_factor=0.125)
     assert [len(getattr(large, f"stage{i}")[-1].blocks) for i in (1, 2, 3, 4)] == [3, 9, 9, 3]
-    p6 = CSPDarknet(widen_factor=0.125, arch="P6", out_indices=(2, 3, 4, 5))
+    p6 = CSPDarknet(deepen_factor=0.33, widen_factor=0.125, arch="P6", out_indices=(2, 3, 4, 5))
     assert p6.out_channels == (32, 64, 96, 128) and p6.strides == (8, 16, 32, 64)
 
 
 @pytest.mark.parametrize("kwargs", [{"arch": "P7"}, {"out_indices": (2, 9)}])
 def test_bad_arguments_are_named(kwargs):
     with pytest.raises(ValueError, match="arch|out_indices"):
-        CSPDarknet(**kwargs)
+        CSPDarknet(deepen_factor=0.33, widen_factor=0.5, **kwargs)
