@@ -357,5 +357,85 @@ def _cast(inp, dtype, device=None):
         radar_points_mask=c(inp.radar_points_mask))
 
 
-__all__ = ["HandRig", "check_view_transform", "config_image_size", "hand_rig", "make_batch", "make_sample",
-           "make_view_transform_input", "plugin_config", "plugin_from_yaml"]
+def import_graph(package: str = "lxl") -> dict[str, set[str]]:
+    """``{module: modules of ``package`` it imports}`` for every module of an installed package, read from the
+    source (AST) with every import statement counted, function-local ones included (a lazy import that closes a
+    circle is still a circle for a reader). ``from pkg import name`` counts as importing ``pkg.name`` when that is a
+    module, else ``pkg`` itself; relative imports are resolved against the importing module.
+    """
+    import ast
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.find_spec(package)
+    if spec is None or not spec.submodule_search_locations:
+        raise ValueError(f"import_graph: {package!r} is not an importable package")
+    root = Path(next(iter(spec.submodule_search_locations)))
+    files = {}
+    for path in root.rglob("*.py"):
+        parts = (package, *path.relative_to(root).with_suffix("").parts)
+        files[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+
+    def owner(name: str) -> str | None:  # the module a dotted name lives in
+        while name and name not in files:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph = {}
+    for module, path in files.items():
+        here = module if path.name == "__init__.py" else module.rpartition(".")[0]
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:  # from . import x / from ..y import z
+                    up = here.split(".")[: len(here.split(".")) - (node.level - 1)]
+                    base = ".".join(up + ([node.module] if node.module else []))
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in files else base for a in node.names]
+            else:
+                continue
+            deps |= {o for t in targets if (t == package or t.startswith(package + ".")) and (o := owner(t))}
+        graph[module] = deps - {module}
+    return graph
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The circles of an import graph: its strongly connected components of more than one module (Tarjan),
+    each sorted, in sorted order."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(found)
+
+
+__all__ = ["HandRig", "check_view_transform", "config_image_size", "hand_rig", "import_cycles", "import_graph",
+           "make_batch", "make_sample", "make_view_transform_input", "plugin_config", "plugin_from_yaml"]

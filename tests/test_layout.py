@@ -4,103 +4,49 @@ The graph is read from the source (AST), function-local imports included: a lazy
 still a circle for a reader.
 """
 
-import ast
 from pathlib import Path
 
 import pytest
 
 import lxl
+from lxl.testing import import_cycles, import_graph
 
 ROOT = Path(lxl.__file__).resolve().parent
-
-
-def _module_files() -> dict[str, Path]:
-    out = {}
-    for p in ROOT.rglob("*.py"):
-        parts = p.relative_to(ROOT.parent).with_suffix("").parts
-        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
-        out[name] = p
-    return out
-
-
-MODULES = _module_files()
-
-
-def _owner(name: str) -> str | None:
-    """The lxl module a dotted name lives in (``lxl.eval.flatten`` -> ``lxl.eval``)."""
-    while name and name not in MODULES:
-        name = name.rpartition(".")[0]
-    return name or None
-
-
-def _imports(module: str) -> set[str]:
-    """The lxl modules ``module`` imports, anywhere in its body."""
-    out = set()
-    for node in ast.walk(ast.parse(MODULES[module].read_text())):
-        if isinstance(node, ast.Import):
-            targets = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            # ``from pkg import sub`` imports the module pkg.sub when it exists, else a name of pkg
-            targets = [f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in MODULES else node.module
-                       for a in node.names]
-        else:
-            continue
-        out |= {t for t in map(_owner, (t for t in targets if t.split(".")[0] == "lxl")) if t and t != module}
-    return out
-
-
-GRAPH = {m: _imports(m) for m in MODULES}
-
-
-def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    """Strongly connected components with more than one module (Tarjan)."""
-    index: dict[str, int] = {}
-    low: dict[str, int] = {}
-    stack: list[str] = []
-    on_stack: set[str] = set()
-    found: list[list[str]] = []
-
-    def visit(v: str) -> None:
-        index[v] = low[v] = len(index)
-        stack.append(v)
-        on_stack.add(v)
-        for w in sorted(graph[v]):
-            if w not in index:
-                visit(w)
-                low[v] = min(low[v], low[w])
-            elif w in on_stack:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            comp = []
-            while True:
-                w = stack.pop()
-                on_stack.discard(w)
-                comp.append(w)
-                if w == v:
-                    break
-            if len(comp) > 1:
-                found.append(sorted(comp))
-
-    for v in sorted(graph):
-        if v not in index:
-            visit(v)
-    return found
+GRAPH = import_graph("lxl")
+MODULES = set(GRAPH)
 
 
 def test_the_cycle_finder_finds_a_cycle():
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
-    assert _cycles(graph) == [["a", "b", "c"]]
-    assert _cycles({"a": {"b"}, "b": set()}) == []
+    assert import_cycles(graph) == [["a", "b", "c"]]
+    assert import_cycles({"a": {"b"}, "b": set()}) == []
+    assert import_cycles({"a": {"b"}, "b": {"a"}, "c": {"d"}, "d": {"c"}}) == [["a", "b"], ["c", "d"]]
 
 
 def test_the_graph_sees_lazy_and_from_imports():
     # lxl.harness.rundir imports lxl.harness.checkpoint inside a function; lxl.harness.train imports the trainer
     assert "lxl.harness.checkpoint" in GRAPH["lxl.harness.rundir"]
     assert "lxl.harness.trainer" in GRAPH["lxl.harness.train"]
+    # ``from lxl.eval import metric_names`` is the module; ``from lxl.eval import flatten`` the package
+    assert {"lxl.eval", "lxl.eval.metric_names"} <= GRAPH["lxl.harness.trainer"]
+
+
+def test_the_graph_resolves_relative_imports(tmp_path, monkeypatch):
+    pkg = tmp_path / "relpkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("from . import a\n")
+    (pkg / "a.py").write_text("from .sub import b\n\ndef f():\n    from relpkg.sub.b import g\n")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "sub" / "b.py").write_text("from .. import a\nfrom ..a import f\nimport os\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    graph = import_graph("relpkg")
+    assert graph == {"relpkg": {"relpkg.a"}, "relpkg.a": {"relpkg.sub.b"}, "relpkg.sub": set(),
+                     "relpkg.sub.b": {"relpkg.a"}}
+    assert import_cycles(graph) == [["relpkg.a", "relpkg.sub.b"]]
 
 
 def test_no_import_cycles_anywhere():
-    assert _cycles(GRAPH) == []
+    assert import_cycles(GRAPH) == []
 
 
 HARNESS_APPS = ("lxl.harness.train", "lxl.harness.evaluate", "lxl.harness.sweep")

@@ -1,14 +1,13 @@
 """The package's layout: a built-in plugin is its module + its YAML, found without a list; no plugin imports another
 plugin; the shared maths imports one way (``fast_lift`` -> ``lift``); the docs' plugin table is generated."""
 
-import ast
 from pathlib import Path
 
 import pytest
 
 import lxl.view_transform as vt_pkg
 from lxl.api import config_dir
-from lxl.testing import plugin_config
+from lxl.testing import import_graph, plugin_config
 from lxl.view_transform import MODULES, VIEW_TRANSFORMS, builtin_names, catalog, check_view_transform_config
 from lxl.view_transform.base import plugin_options
 
@@ -18,22 +17,14 @@ PLUGIN_MODULES = {VIEW_TRANSFORMS.get(n).__module__.rpartition(".")[2]: n for n 
 SHARED = sorted(set(MODULES) - set(PLUGIN_MODULES))
 
 
+GRAPH = import_graph("lxl")
+
+
 def imported_modules(module: str) -> set[str]:
-    """Modules of this package that ``module`` imports (``from lxl.view_transform[.x] import ...`` / ``import ...``),
-    at any depth of its AST (so an import inside a function counts too)."""
-    tree = ast.parse((PKG / f"{module}.py").read_text())
-    out = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and node.module:
-            if node.module == "lxl.view_transform":  # from lxl.view_transform import sampling
-                out |= {a.name for a in node.names if a.name in MODULES}
-            elif node.module.startswith("lxl.view_transform."):
-                out.add(node.module.split(".")[2])
-            elif node.level and node.module.split(".")[0] in MODULES:  # from .x import ...
-                out.add(node.module.split(".")[0])
-        elif isinstance(node, ast.Import):
-            out |= {a.name.split(".")[2] for a in node.names if a.name.startswith("lxl.view_transform.")}
-    return out - {module}
+    """Modules of this package that ``module`` imports, anywhere in its source (an import inside a function
+    counts too)."""
+    prefix = "lxl.view_transform."
+    return {d[len(prefix):] for d in GRAPH[prefix + module] if d.startswith(prefix)}
 
 
 def test_every_module_is_discovered_and_the_shared_ones_are_the_known_maths():
