@@ -91,8 +91,8 @@ def precision_name(dtype: torch.dtype | None) -> str:
 def compare_precisions(model, cfg, evalset, tolerance: PrecisionTolerance, dtype: torch.dtype = torch.bfloat16,
                        device: str = "cpu", perturb_low: Callable[[torch.Tensor], torch.Tensor] | None = None,
                        log=None) -> dict:
-    """Evaluate the SAME weights in fp32 and under ``dtype`` autocast (``engine.predict_split``) with the official
-    evaluation of the dataset's protocol, and judge the difference against ``tolerance``.
+    """Evaluate the SAME weights in fp32 and under ``dtype`` autocast (``lxl.harness.predict.predict_split``) with
+    the official evaluation of the dataset's protocol, and judge the difference against ``tolerance``.
 
     Args:
         perturb_low: applied to the BEV features entering the detection head in the low-precision pass only

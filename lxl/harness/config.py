@@ -120,6 +120,35 @@ def _check_arguments(prefix: str, fn, keys: list[str], wired: tuple[str, ...], w
             raise ConfigError(f"{prefix}.{q.name}", f"a value ({what} needs it)", got="nothing")
 
 
+#: radar keys of configs stored before the radar keys became RadarBranch's arguments -> (section, key) today
+LEGACY_RADAR_KEYS = {
+    "max_points_per_pillar": ("pillar", "max_points_per_pillar"), "max_pillars": ("pillar", "max_pillars"),
+    "pfn_channels": ("pillar", "feat_channels"), "second_channels": ("second", "out_channels"),
+    "second_layers": ("second", "layer_nums"), "second_strides": ("second", "layer_strides"),
+    "fpn_channels": ("fpn", "out_channels"), "fpn_strides": ("fpn", "upsample_strides"),
+}
+
+
+def upgrade_stored_config(stored: DictConfig) -> DictConfig:
+    """A configuration stored in a checkpoint by an earlier lxl, in today's key layout (a copy): the flat radar
+    keys (``radar.pfn_channels``, ...) move to ``radar.pillar`` / ``radar.second`` / ``radar.fpn``. The values, and
+    so the model, are unchanged; a config already in today's layout is returned as a copy."""
+    out = OmegaConf.create(OmegaConf.to_container(stored, resolve=True))
+    radar = out.get("radar")
+    if radar is None or not any(k in radar for k in LEGACY_RADAR_KEYS):
+        return out
+    flat = OmegaConf.to_container(radar)
+    nested: dict = {}
+    for key, value in flat.items():
+        section, new = LEGACY_RADAR_KEYS.get(key, (None, key))
+        if section is None:
+            nested[key] = value  # already a section (or a key nobody renamed): kept as it is
+        else:
+            nested.setdefault(section, {})[new] = value
+    out.radar = nested
+    return out
+
+
 def check_schema(cfg: DictConfig) -> None:
     """The composed config against its schema (``lxl.harness.schema``): Hydra checks every config file and plain
     override while composing, this also catches a key added with ``+key=value`` (which Hydra lets past the schema)

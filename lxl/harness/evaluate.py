@@ -26,7 +26,7 @@ from lxl.eval.formatting import format_table
 from lxl.eval.metric_names import META
 from lxl.harness import checkpoint as ckpt
 from lxl.harness import rundir
-from lxl.harness.config import ConfigError, check_run_config, flatten, resolved_container
+from lxl.harness.config import ConfigError, check_run_config, flatten, resolved_container, upgrade_stored_config
 from lxl.harness.predict import evaluate_predictions, predict_split
 from lxl.harness.runtime import (
     PRECISIONS,
@@ -47,8 +47,9 @@ EVAL_TRAINER_KEYS = ("device", "precision", "eval_batch_size", "num_workers", "d
 
 
 def eval_config(cfg: DictConfig, stored: DictConfig) -> DictConfig:
-    """The checkpoint's config with this command's paths, tracking and evaluation settings."""
-    out = OmegaConf.create(OmegaConf.to_container(stored, resolve=True))
+    """The checkpoint's config (in today's key layout, :func:`upgrade_stored_config`) with this command's paths,
+    tracking and evaluation settings."""
+    out = upgrade_stored_config(stored)
     with open_dict(out):
         out.paths = cfg.paths
         out.tracking = cfg.tracking

@@ -8,7 +8,7 @@ override) fails at compose time with Hydra's error naming the key, and a value o
 =four``) fails there too.
 
 The keys of ``view_transform`` and ``fusion`` depend on the option (each plugin's constructor), so their nodes are
-open here; :func:`lxl.harness.config.check_plugin_config` checks them against the chosen plugin's constructor.
+open here; :func:`lxl.harness.config.check_option_config` checks them against the chosen plugin's constructor.
 
 :func:`register` is idempotent and runs on import of :mod:`lxl.harness.config`, which every path that composes a
 config imports first: ``lxl-train`` / ``lxl-eval`` (``@hydra.main``, also when a joblib / submitit worker

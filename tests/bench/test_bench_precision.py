@@ -65,7 +65,7 @@ def trained_for_precision(tmp_path_factory):
 
 @pytest.mark.slow
 def test_bf16_check_passes_unperturbed_and_fails_perturbed(trained_for_precision, thresholds):
-    """fp32 vs bf16 autocast (``engine.predict_split(autocast_dtype=torch.bfloat16)``) of the same weights on >= 200
+    """fp32 vs bf16 autocast (``predict_split(autocast_dtype=torch.bfloat16)``) of the same weights on >= 200
     valid GT objects per class: within tolerance as it is; noise injected into the bf16 path fails the check."""
     model, cfg, evalset = trained_for_precision
     tol = thresholds.precision

@@ -16,6 +16,7 @@ def test_targets_and_markdown(smoke_bench):
     assert any("lss pooling" in k for k in res["targets"])
     assert any("latency / floor" in k for k in res["targets"])
     assert "| view transform (lift) |" in md and "LXL (lxl_occupancy), fp32" in md and md in stdout
+    assert set(res["view_transform"]) >= {"sampling", "lxl_occupancy", "lss_splat"} and res["targets"]
     for name in res["view_transform"]:
         assert f"| {name} | " in md, name
     for name in res["targets"]:

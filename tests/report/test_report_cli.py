@@ -210,6 +210,32 @@ def test_tj4d_report(tj4d_store, tmp_path, capsys):
     assert _row(paper.read_text(), "| LXL | R+C |")[2] == "70.00"
 
 
+def test_presets_of_one_experiment_are_told_apart_by_their_values(tmp_path, capsys):
+    """Two presets of the same experiment that differ only in overrides: the runs are split by their config
+    values, and the report's provenance line names the chosen preset's overrides."""
+    from omegaconf import OmegaConf
+
+    spec = OmegaConf.load(TJ4D_SWEEP)
+    spec.presets.small = {"experiment": "lxl_tj4d", "overrides": ["dataset.image_scale=0.375",
+                                                                   "image.widen_factor=0.125"]}
+    sweep = tmp_path / "tj4d_main.yaml"
+    sweep.write_text(OmegaConf.to_yaml(spec))
+    sig = preset_signatures(load_sweep(sweep))
+    assert sig["small"][0] == sig["paper"][0] == "lxl_tj4d" and sig["small"][1] != sig["paper"][1]
+    out = tmp_path / "tj4d"
+    t = _tracker(out, "tj4d_main")
+    _tj4d_run(t, "lxl_r", 0, 20.0, 30.0, sig["small"][1], preset="lxl_tj4d")
+    _tj4d_run(t, "lxl", 0, 24.0, 33.0, sig["small"][1], preset="lxl_tj4d")
+    _tj4d_run(t, "lxl", 0, 70.0, 70.0, sig["paper"][1], preset="lxl_tj4d")
+    assert report_main([str(sweep), "--output", str(out), "--report", str(tmp_path / "t.md")]) == 2
+    assert "several presets: paper (1 run), small (2 runs)" in capsys.readouterr().err
+    report = tmp_path / "small.md"
+    assert report_main([str(sweep), "--output", str(out), "--report", str(report), "--preset", "small"]) == 0
+    text = report.read_text()
+    assert "- **Preset**: `small` (experiment `lxl_tj4d`, overrides `dataset.image_scale=0.375" in text
+    assert _row(text, "| LXL | R+C |")[2] == "24.00"  # not the paper run's 70
+
+
 def test_table_regions_must_be_the_runs_protocol(tj4d_store, tmp_path, capsys):
     """A VoD sweep file over TJ4D runs would print empty tables: refused, naming the file's field."""
     from lxl.track.mlflow import runs_of_experiment

@@ -1,0 +1,45 @@
+"""Configurations stored in checkpoints by an earlier lxl: evaluated in today's key layout, same model."""
+
+import copy
+
+import pytest
+from omegaconf import OmegaConf
+
+from lxl.api import build_model, compose
+from lxl.errors import ConfigError
+from lxl.harness.config import check_run_config, upgrade_stored_config
+from lxl.harness.evaluate import eval_config
+
+
+def _old_layout(cfg) -> dict:
+    """``cfg`` as lxl stored it before the radar keys became RadarBranch's arguments (flat radar keys)."""
+    old = OmegaConf.to_container(cfg, resolve=True)
+    r = old["radar"]
+    old["radar"] = {
+        "max_points_per_pillar": r["pillar"]["max_points_per_pillar"], "max_pillars": r["pillar"]["max_pillars"],
+        "pfn_channels": r["pillar"]["feat_channels"], "second_channels": r["second"]["out_channels"],
+        "second_layers": r["second"]["layer_nums"], "second_strides": r["second"]["layer_strides"],
+        "fpn_channels": r["fpn"]["out_channels"], "fpn_strides": r["fpn"]["upsample_strides"],
+    }
+    return old
+
+
+def test_an_old_radar_layout_is_upgraded_to_the_same_config_and_model():
+    cfg = compose(["experiment=smoke", "paths.output_dir=x"])
+    old = OmegaConf.create(_old_layout(cfg))
+    with pytest.raises(ConfigError, match="radar.max_points_per_pillar"):
+        check_run_config(copy.deepcopy(old))  # what lxl-eval would say without the upgrade
+    up = upgrade_stored_config(old)
+    assert OmegaConf.to_container(up) == OmegaConf.to_container(cfg, resolve=True)
+    check_run_config(up)
+    a, b = build_model(up).state_dict(), build_model(cfg).state_dict()
+    assert {k: v.shape for k, v in a.items()} == {k: v.shape for k, v in b.items()}
+
+
+def test_today_s_layout_is_returned_unchanged_and_eval_config_upgrades():
+    cfg = compose(["experiment=smoke", "paths.output_dir=x"])
+    assert OmegaConf.to_container(upgrade_stored_config(cfg)) == OmegaConf.to_container(cfg, resolve=True)
+    ev = compose(["checkpoint=x.pt", "paths.output_dir=y"], config_name="eval")
+    out = eval_config(ev, OmegaConf.create(_old_layout(cfg)))
+    check_run_config(out)
+    assert OmegaConf.to_container(out.radar) == OmegaConf.to_container(cfg.radar, resolve=True)
