@@ -265,10 +265,8 @@ def test_autocast_bf16_runs_and_stays_close(name):
     assert _max_rel_err(ref["fast"], ref["literal"]) < 1e-5
 
 
-@pytest.mark.parametrize("name", builtin_names())
+@pytest.mark.parametrize("name", [n for n in builtin_names() if VIEW_TRANSFORMS.get(n).impls])
 def test_impl_option_is_validated_and_names_the_config_file(name):
-    if not VIEW_TRANSFORMS.get(name).impls:
-        pytest.skip(f"{name} has one implementation")
     with pytest.raises(ValueError, match=rf"view_transform.impl: expected one of fast, literal, got 'fastest'; "
                                          rf"set in conf/view_transform/{name}.yaml"):
         plugin_from_yaml(name, GRID, 4, (8, 16), compose(SMOKE), impl="fastest")
