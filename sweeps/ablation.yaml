@@ -23,6 +23,7 @@ axes:
 seeds: [0, 1, 2]
 table:
   row_key: view_transform
+  references: [depth_sampling, sampling]   # rows the report's paired differences are taken against (no radar assistance)
   row_header: [Image Feature Lifting Method, Radar Assistance]
   regions:
     entire_area: AP in the Entire Annotated Area (%)
