@@ -10,6 +10,9 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 RUNS = "runs"  # the jobs' folder under the sweep's output
+# The config group lxl-sweep generates for a sweep, one option per table row (the row's overrides): every job selects
+# one, so every run records its row as the param ``choice/<ROW_GROUP>`` (lxl-train logs each Hydra choice).
+ROW_GROUP = "sweep_row"
 
 
 class SweepFileError(ValueError):
