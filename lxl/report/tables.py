@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from omegaconf import DictConfig, OmegaConf
 
 from lxl.eval.metric_names import BOX_METRICS, map_key
+from lxl.harness.sweep_file import ROW_GROUP
 
 FINAL = "final"  # metric prefix of the final evaluation (lxl.harness.train)
 
@@ -27,8 +28,9 @@ class RunRecord:
 
 
 def row_key_of(params: dict[str, str], key: str) -> str | None:
-    """A run's value of the table's row axis (``view_transform`` -> its name, ``model`` -> ``model.name``)."""
-    for k in (key, f"{key}.name", f"choice/{key}"):
+    """A run's table row: the row lxl-sweep ran it as (param ``choice/sweep_row``), else its value of the table's row
+    axis (``view_transform`` -> its name, ``model`` -> ``model.name``; runs logged before rows were recorded)."""
+    for k in (f"choice/{ROW_GROUP}", key, f"{key}.name", f"choice/{key}"):
         if k in params:
             return params[k]
     return None
