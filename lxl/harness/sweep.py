@@ -3,15 +3,19 @@
     lxl-sweep sweeps/ablation.yaml --preset small --seeds 1 --launcher joblib --output outputs/ablation
 
 The parent process generates the dataset and its feature statistics, creates the MLflow sqlite store, the
-experiment and one parent run *before* any job starts (parallel jobs never race to create them), then runs
-``lxl.harness.train -m`` with the table's axes and seeds. Each job is tagged with the sweep, grouped under the parent
-run, skips itself when a FINISHED run with an identical configuration exists, and otherwise resumes from its own
-last checkpoint — so re-running an interrupted sweep finishes only what is missing. A failed job is recorded as
-FAILED and the others go on.
+experiment and one parent run *before* any job starts (parallel jobs never race to create them), writes the table's
+rows (``lxl.harness.sweep_file.table_rows``: the values of the row axis and the file's ``extra_rows``, each a named
+override set) as the options of a generated config group (``<output>/sweep_conf/sweep_row/<row>.yaml``), then runs
+``lxl.harness.train -m +sweep_row=<rows> seed=<seeds>`` (x any other axis) as ONE multirun, the generated folder on
+its search path. Each job is tagged with the sweep, records its row (param ``choice/sweep_row``, what ``lxl-report``
+reads), is grouped under the parent run, skips itself when a FINISHED run with an identical configuration exists,
+and otherwise resumes from its own last checkpoint — so re-running an interrupted sweep finishes only what is
+missing. A failed job is recorded as FAILED and the others go on.
 
-Under ``--output``: ``mlflow.db`` and ``mlartifacts/`` (the store), ``runs/<job>/`` (the jobs' run folders) and,
-from ``lxl-report``, ``<sweep>.md`` + ``.png``. At the end it prints the protocol's headline number of each run
-and the ``lxl-report`` command that reports the sweep, ready to copy.
+Under ``--output``: ``sweep_conf/`` (the generated rows), ``runs/<row>-s<seed>/`` (the jobs' run folders, named
+by row and seed so that a row added to the file never renumbers the others) and, from ``lxl-report``,
+``<sweep>.md`` + ``.png``; the MLflow store is the one every command shares. At the end it prints the protocol's
+headline number of each run and the ``lxl-report`` command that reports the sweep, ready to copy.
 """
 
 from __future__ import annotations
@@ -25,13 +29,17 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from lxl.harness.sweep_file import (
+    ROW_CONF,
+    ROW_GROUP,
     RUNS,
     SweepFileError,
     default_output,
     load_sweep,
     preset_of,
     report_command,
+    row_option_yaml,
     run_in,
+    table_rows,
 )
 
 LAUNCHERS = {
@@ -57,12 +65,57 @@ def primary_summary(runs, protocol: str, row_key: str) -> str:
     return f"{primary_region(protocol)} {map_key(METRIC_3D)}: " + (", ".join(cells) if cells else "no finished run")
 
 
+def config_groups() -> set[str]:
+    """The config groups of ``conf/`` (and of installed plugin packages): what a ``group=option`` override names."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from lxl.api import config_dir
+
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        return set(GlobalHydra.instance().config_loader().list_groups("")) - {"hydra"}
+
+
+def _quoted(text: str) -> str:
+    """A Hydra override value in single quotes (any path)."""
+    return "'" + text.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
+def job_subdir(spec: DictConfig, groups: set[str]) -> str:
+    """``hydra.sweep.subdir`` of the jobs: ``<row>-s<seed>``, with the value of every other axis before the seed
+    (resolved per job by Hydra)."""
+    parts = [f"${{hydra.runtime.choices.{ROW_GROUP}}}"]
+    for axis in spec.axes:
+        if axis != spec.table.row_key:
+            parts.append(f"${{hydra.runtime.choices.{axis}}}" if axis in groups else f"${{{axis}}}")
+    return "-".join(parts) + "-s${seed}"
+
+
+def write_rows(output: Path, rows: dict[str, list[str]], groups: set[str], source: str) -> Path:
+    """Write the rows as the options of the generated group under ``<output>/sweep_conf`` (options of rows no longer
+    in the file are removed); returns the folder to put on the search path."""
+    from lxl.io import write_text_atomic
+
+    folder = Path(output) / ROW_CONF
+    group = folder / ROW_GROUP
+    group.mkdir(parents=True, exist_ok=True)
+    for old in group.glob("*.yaml"):
+        if old.stem not in rows:
+            old.unlink()
+    for name, overrides in rows.items():
+        write_text_atomic(group / f"{name}.yaml", row_option_yaml(name, overrides, groups, source))
+    return folder
+
+
 def sweep_overrides(spec: DictConfig, preset: DictConfig, seeds: list[int], output: Path, parent_run_id: str | None,
-                    stem: str, launcher: str, jobs: int, extra: list[str]) -> list[str]:
-    """The Hydra multirun command line of the sweep."""
+                    stem: str, launcher: str, jobs: int, extra: list[str], groups: set[str]) -> list[str]:
+    """The Hydra multirun command line of the sweep: every row (an option of the generated group) x every other
+    axis x every seed."""
     ov = [f"experiment={preset.experiment}", *[str(o) for o in preset.get("overrides", [])]]
+    ov.append(f"+{ROW_GROUP}={','.join(table_rows(spec))}")
     for axis, values in spec.axes.items():
-        ov.append(f"{axis}={','.join(str(v) for v in values)}")
+        if axis != spec.table.row_key:
+            ov.append(f"{axis}={','.join(str(v) for v in values)}")
     ov.append(f"seed={','.join(str(s) for s in seeds)}")
     # <output>/runs/<job>: the jobs' run folders (a folder of their own: lxl-train refuses a multirun folder that
     # holds files it did not write). The MLflow store is the one every lxl command uses by default
@@ -70,7 +123,8 @@ def sweep_overrides(spec: DictConfig, preset: DictConfig, seeds: list[int], outp
     # here before the jobs start, and lxl-report reads the runs of this output folder back from it.
     ov += [f"paths.output_dir={Path(output) / RUNS}",
            f"tracking.experiment={spec.mlflow_experiment}", f"tracking.sweep={stem}",
-           "resume=true"]
+           "resume=true", f"hydra.searchpath=[{_quoted('file://' + str(Path(output) / ROW_CONF))}]",
+           f"hydra.sweep.subdir={job_subdir(spec, groups)}"]
     if parent_run_id:
         ov.append(f"tracking.parent_run_id={parent_run_id}")
     ov += LAUNCHERS[launcher]
@@ -84,7 +138,7 @@ def prepare(first_overrides: list[str]):
     from lxl.api import compose
     from lxl.data.pipeline import ensure_dataset, feature_stats
 
-    cfg = compose([o for o in first_overrides if not o.startswith("hydra")])
+    cfg = compose([o for o in first_overrides if not o.startswith("hydra") or o.startswith("hydra.searchpath=")])
     ensure_dataset(cfg)
     feature_stats(cfg, progress=True)
     return cfg
@@ -95,7 +149,7 @@ def first_combination(overrides: list[str]) -> list[str]:
     out = []
     for o in overrides:
         key, _, val = o.partition("=")
-        if "," in val and not val.startswith("["):
+        if "," in val and not val.startswith(("[", "'")):
             val = val.split(",")[0]
         out.append(f"{key}={val}")
     return out
@@ -126,11 +180,15 @@ def main(argv: list[str] | None = None) -> int:
     seeds = [int(s) for s in spec.seeds][: args.seeds] if args.seeds else [int(s) for s in spec.seeds]
     stem = args.sweep.stem
     output = default_output(args.sweep, preset_name, args.output)
-    base = sweep_overrides(spec, preset, seeds, output, None, stem, args.launcher, args.jobs, args.overrides)
+    rows, groups = table_rows(spec, args.sweep), config_groups()
+    base = sweep_overrides(spec, preset, seeds, output, None, stem, args.launcher, args.jobs, args.overrides, groups)
     if args.dry_run:
         print(" ".join([sys.executable, "-m", "lxl.harness.train", "-m", *base]))
+        for name, overrides in rows.items():
+            print(f"# {ROW_GROUP}={name}: {' '.join(overrides)}")
         return 0
     output.mkdir(parents=True, exist_ok=True)
+    write_rows(output, rows, groups, str(args.sweep))
     cfg = prepare(first_combination(base))
     from lxl.track.mlflow import create_parent_run, ensure_store, finish_run, runs_of_experiment
 
@@ -138,12 +196,14 @@ def main(argv: list[str] | None = None) -> int:
     ensure_store(uri, spec.mlflow_experiment, art)
     parent = create_parent_run(uri, spec.mlflow_experiment, art, f"{stem}:{preset_name}",
                                {"sweep": stem, "preset": preset_name, "seeds": ",".join(map(str, seeds)),
-                                "axes": OmegaConf.to_yaml(spec.axes).strip(), "output": str(output)},
+                                "axes": OmegaConf.to_yaml(spec.axes).strip(), "output": str(output),
+                                "rows": "; ".join(f"{k}: {' '.join(v)}" for k, v in rows.items())},
                                key=f"{stem}:{preset_name}:{output}")
-    overrides = sweep_overrides(spec, preset, seeds, output, parent, stem, args.launcher, args.jobs, args.overrides)
-    n_jobs = len(seeds)
-    for values in spec.axes.values():
-        n_jobs *= len(values)
+    overrides = sweep_overrides(spec, preset, seeds, output, parent, stem, args.launcher, args.jobs, args.overrides,
+                                groups)
+    n_jobs = len(seeds) * len(rows)
+    for axis, values in spec.axes.items():
+        n_jobs *= len(values) if axis != spec.table.row_key else 1
     print(f"lxl-sweep: {stem} preset {preset_name}: {n_jobs} runs ({len(seeds)} seeds) -> {output}", flush=True)
     t0 = time.time()
     proc = subprocess.run([sys.executable, "-m", "lxl.harness.train", "-m", *overrides])

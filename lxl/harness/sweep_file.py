@@ -1,18 +1,30 @@
 """A sweep file (one paper table in ``sweeps/``) and where its sweep writes: what ``lxl-sweep`` runs and
-``lxl-report`` reads, so that both apps agree without importing each other."""
+``lxl-report`` reads, so that both apps agree without importing each other.
+
+A table's rows are named override sets (:func:`table_rows`): one per value of the row axis (``axes[table.row_key]``,
+e.g. ``view_transform=sampling``), then the file's ``extra_rows``, rows that are not a value of that axis (e.g. LXL-R
+in the ablation, ``lxl_r: [model=lxl_r]``). ``lxl-sweep`` writes each row as an option of a generated config group
+(:data:`ROW_GROUP`, :func:`row_option_yaml`) in the sweep's output folder and runs every row x seed (x any other
+axis) in ONE Hydra multirun, each job in ``runs/<row>-s<seed>``.
+"""
 
 from __future__ import annotations
 
 import os
+import re
 import shlex
 from pathlib import Path
 
+import yaml
 from omegaconf import DictConfig, OmegaConf
 
 RUNS = "runs"  # the jobs' folder under the sweep's output
 # The config group lxl-sweep generates for a sweep, one option per table row (the row's overrides): every job selects
 # one, so every run records its row as the param ``choice/<ROW_GROUP>`` (lxl-train logs each Hydra choice).
 ROW_GROUP = "sweep_row"
+ROW_CONF = "sweep_conf"  # the generated config folder under the sweep's output (on the jobs' Hydra search path)
+_ROW_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")  # a row name is a file name and a Hydra option
+_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
 
 
 class SweepFileError(ValueError):
@@ -33,7 +45,60 @@ def load_sweep(path: str | Path) -> DictConfig:
             raise SweepFileError(f"{path}: presets.{name}.experiment: expected the base experiment's name")
     if not spec.axes:
         raise SweepFileError(f"{path}: axes: expected at least one axis (e.g. view_transform: [...])")
+    table_rows(spec, path)  # the rows are well-formed
     return spec
+
+
+def table_rows(spec: DictConfig, path: str | Path = "the sweep file") -> dict[str, list[str]]:
+    """The table's rows as named override sets, in order: ``{value: ["<row_key>=<value>"]}`` for every value of the
+    row axis ``axes[table.row_key]``, then the ``extra_rows`` (``{name: ["key=value", ...]}``: rows that are not a
+    value of the axis, run with the same seeds).
+
+    Raises:
+        SweepFileError: naming the file and the field: ``table.row_key`` not an axis, an extra row whose name is
+            not a plain name or repeats a row, or whose overrides are not a non-empty list of ``key=value``.
+    """
+    key = spec.get("table", {}).get("row_key")
+    if key not in spec.axes:
+        raise SweepFileError(f"{path}: table.row_key: expected one of the axes ({', '.join(spec.axes)}); got {key!r}")
+    rows = {str(v): [f"{key}={v}"] for v in spec.axes[key]}
+    for name, overrides in (spec.get("extra_rows") or {}).items():
+        where = f"{path}: extra_rows.{name}"
+        if not _ROW_NAME.fullmatch(str(name)) or str(name) in rows:
+            raise SweepFileError(f"{where}: expected a new row name (letters, digits, _ . -), not a value of "
+                                 f"axes.{key} or another row")
+        if not OmegaConf.is_list(overrides) or not overrides:
+            raise SweepFileError(f"{where}: expected a list of overrides, e.g. [model=lxl_r]")
+        for o in overrides:
+            k, eq, v = str(o).partition("=")
+            if not eq or not _KEY.fullmatch(k) or not v or "," in v and not v.startswith("["):
+                raise SweepFileError(f"{where}: {o!r}: expected key=value or group=option (one value, no + or ~)")
+        rows[str(name)] = [str(o) for o in overrides]
+    return rows
+
+
+def row_option_yaml(name: str, overrides: list[str], groups: set[str], source: str) -> str:
+    """The generated option ``<ROW_GROUP>/<name>.yaml`` of a row: its overrides as a global config, each
+    ``group=option`` as a defaults-list override (an option appended with ``+`` overrides the experiment's choice
+    of the group, as it overrides any earlier entry) and each ``key=value`` as content. Selecting it composes the
+    config that the overrides give on the command line (``tests/harness/test_sweep.py`` checks the config hash).
+
+    Args:
+        groups: the config groups (``view_transform``, ``model``, ...), to tell ``group=option`` from ``key=value``.
+        source: what the header names as the file's origin (the sweep file).
+    """
+    defaults, content = [], OmegaConf.create()
+    for o in overrides:
+        k, _, v = o.partition("=")
+        if k in groups:
+            defaults.append({f"override /{k}": v})
+        else:
+            OmegaConf.update(content, k, yaml.safe_load(v), force_add=True)
+    body = OmegaConf.to_container(content)
+    if defaults:
+        body = {"defaults": defaults + (["_self_"] if body else []), **body}
+    head = f"# @package _global_\n# Generated by lxl-sweep from {source}: table row {name!r} = {' '.join(overrides)}\n"
+    return head + (yaml.safe_dump(body, sort_keys=False) if body else "")
 
 
 def preset_of(spec: DictConfig, preset: str | None, path: Path) -> tuple[str, DictConfig]:

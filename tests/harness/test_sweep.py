@@ -1,5 +1,6 @@
 """The main pipeline at the smoke preset: sweep file -> Hydra multirun (joblib) -> MLflow -> report; re-running
-skips what finished."""
+skips what finished. The table's rows (values of the row axis and extra rows such as LXL-R) are options of a
+generated config group, each composing the config its overrides give on the command line."""
 
 import shlex
 import subprocess
@@ -8,12 +9,19 @@ from pathlib import Path
 
 import pytest
 
+from lxl.api import compose
+from lxl.harness.config import config_hash
+from lxl.harness.sweep import config_groups, write_rows
 from lxl.harness.sweep import main as sweep_main
-from lxl.harness.sweep_file import load_sweep
+from lxl.harness.sweep_file import ROW_GROUP, SweepFileError, load_sweep, table_rows
 from lxl.track.mlflow import runs_of_experiment
 
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
+
+
+ABLATION_ROWS = ["lss_splat", "sampling", "depth_supervised", "crn_occupancy", "lxl_occupancy", "depth_sampling",
+                 "lxl_r"]
 
 
 @pytest.mark.parametrize("name", ["ablation", "vod_main", "tj4d_main"])
@@ -21,8 +29,8 @@ def test_sweep_files_are_complete(name):
     spec = load_sweep(ROOT / "sweeps" / f"{name}.yaml")
     assert {"paper", "small", "smoke"} <= set(spec.presets)
     rows = [r.key for r in spec.table.rows]
-    axis_values = list(spec.axes[spec.table.row_key])
-    assert rows == axis_values  # one table row per value of the row axis
+    assert rows == list(table_rows(spec))  # one table row per sweep row: the row axis' values, then the extra rows
+    assert rows[:len(spec.axes[spec.table.row_key])] == list(spec.axes[spec.table.row_key])
     for r in spec.table.rows:
         if r.paper:
             for region in spec.table.regions:
@@ -34,9 +42,62 @@ def test_dry_run_prints_the_multirun(capsys):
                        "--launcher", "joblib", "--output", "/tmp/x", "--dry-run"]) == 0
     cmd = capsys.readouterr().out
     assert "-m lxl.harness.train -m experiment=small" in cmd
-    assert "view_transform=lss_splat,sampling,depth_supervised,crn_occupancy,lxl_occupancy,depth_sampling" in cmd
-    assert "seed=0,1 " in cmd and "hydra/launcher=joblib" in cmd and "tracking.sweep=ablation" in cmd
+    assert f"+{ROW_GROUP}={','.join(ABLATION_ROWS)} seed=0,1 " in cmd  # one multirun: every row x every seed
+    assert "view_transform=" not in cmd.splitlines()[0]  # the rows set it
+    assert "hydra/launcher=joblib" in cmd and "tracking.sweep=ablation" in cmd
     assert "paths.output_dir=/tmp/x/runs " in cmd and "paths.root" not in cmd  # jobs in runs/, the shared store
+    assert "hydra.searchpath=['file:///tmp/x/sweep_conf'] " in cmd  # the generated rows, in the sweep's folder
+    assert "hydra.sweep.subdir=${hydra.runtime.choices.sweep_row}-s${seed} " in cmd  # runs/<row>-s<seed>
+    assert f"# {ROW_GROUP}=lxl_r: model=lxl_r" in cmd and f"# {ROW_GROUP}=sampling: view_transform=sampling" in cmd
+
+
+@pytest.mark.parametrize("experiment", ["lxl_vod", "smoke"])
+def test_a_generated_row_composes_the_config_of_its_overrides(tmp_path, experiment):
+    """Selecting a row's generated option gives the config (and config hash: what skips finished runs) that its
+    overrides give on the command line, also where the experiment chooses the same group (lxl_vod sets model: lxl,
+    the LXL-R row model=lxl_r), and for a key=value override."""
+    spec = load_sweep(ROOT / "sweeps" / "ablation.yaml")
+    rows = {**table_rows(spec), "z3": ["view_transform=sampling", "grid.z_bins=3"]}
+    conf = write_rows(tmp_path, rows, config_groups(), "sweeps/ablation.yaml")
+    searchpath = f"hydra.searchpath=['file://{conf}']"
+    names = ["lxl_r", "sampling", "z3"] if experiment == "smoke" else list(rows)
+    for name in names:
+        by_row = compose([f"experiment={experiment}", f"+{ROW_GROUP}={name}", searchpath])
+        by_hand = compose([f"experiment={experiment}", *rows[name]])
+        assert config_hash(by_row) == config_hash(by_hand), name
+    assert by_row.grid.z_bins == 3
+    lxl_r = compose([f"experiment={experiment}", f"+{ROW_GROUP}=lxl_r", searchpath])
+    assert lxl_r.model.name == "lxl_r" and lxl_r.model.modalities == ["radar"]
+    # options of rows no longer in the file are removed when the rows are written again
+    write_rows(tmp_path, {"lxl_r": rows["lxl_r"]}, config_groups(), "x")
+    assert sorted(p.stem for p in (conf / ROW_GROUP).glob("*.yaml")) == ["lxl_r"]
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("{sampling: [model=lxl_r]}", "extra_rows.sampling: expected a new row name"),
+    ("{'a b': [model=lxl_r]}", "extra_rows.a b: expected a new row name"),
+    ("{r: model=lxl_r}", "extra_rows.r: expected a list of overrides"),
+    ("{r: []}", "extra_rows.r: expected a list of overrides"),
+    ("{r: [model]}", "extra_rows.r: 'model': expected key=value or group=option"),
+    ("{r: [+model=lxl_r]}", "extra_rows.r: '+model=lxl_r': expected key=value"),
+    ("{r: ['seed=0,1']}", "extra_rows.r: 'seed=0,1': expected key=value"),
+])
+def test_bad_extra_rows_are_named(tmp_path, extra, message):
+    text = (ROOT / "sweeps" / "ablation.yaml").read_text().replace("extra_rows:\n  lxl_r: [model=lxl_r]",
+                                                                   f"extra_rows: {extra}\n")
+    bad = tmp_path / "ablation.yaml"
+    bad.write_text(text)
+    with pytest.raises(SweepFileError) as e:
+        load_sweep(bad)
+    assert str(e.value).startswith(f"{bad}: {message}") and "\n" not in str(e.value)
+
+
+def test_the_row_key_must_be_an_axis(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nmlflow_experiment: x\npresets: {p: {experiment: smoke}}\naxes: {model: [lxl]}\n"
+                   "seeds: [0]\ntable: {row_key: view_transform}\n")
+    assert sweep_main([str(bad)]) == 2
+    assert "table.row_key: expected one of the axes (model); got 'view_transform'" in capsys.readouterr().err
 
 
 def test_bad_sweep_file(tmp_path, capsys):
@@ -55,16 +116,19 @@ def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
            f"paths.root={root}"]
     p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    assert "runs by status: {'FINISHED': 6};" in p.stdout  # the six children, not the parent
+    n = len(ABLATION_ROWS)
+    assert f"runs by status: {{'FINISHED': {n}}};" in p.stdout  # the children (every row), not the parent
     assert (root / "mlflow.db").is_file() and (out / "runs").is_dir()  # the shared store; the jobs under --output
+    assert sorted(d.name for d in (out / "runs").iterdir() if d.is_dir()) == sorted(f"{r}-s0" for r in ABLATION_ROWS)
     assert not (out / "mlflow.db").exists()
     uri = f"sqlite:///{root}/mlflow.db"
     runs = runs_of_experiment(uri, "ablation")
     children = [r for r in runs if "sweep_parent" not in r.data.tags]
     parents = [r for r in runs if "sweep_parent" in r.data.tags]
     assert len(parents) == 1 and parents[0].info.status == "FINISHED"
-    assert sorted(r.data.params["view_transform"] for r in children) == sorted(
-        ["lss_splat", "sampling", "depth_supervised", "crn_occupancy", "lxl_occupancy", "depth_sampling"])
+    assert sorted(r.data.params[f"choice/{ROW_GROUP}"] for r in children) == sorted(ABLATION_ROWS)
+    lxl_r = next(r for r in children if r.data.params[f"choice/{ROW_GROUP}"] == "lxl_r")
+    assert lxl_r.data.params["model.name"] == "lxl_r" and lxl_r.data.params["choice/experiment"] == "smoke"
     assert all(r.info.status == "FINISHED" for r in children)
     assert all(r.data.tags["mlflow.parentRunId"] == parents[0].info.run_id for r in children)
     assert "entire_area mAP_3d: " in p.stdout  # the VoD headline number of each run
@@ -78,13 +142,14 @@ def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
     report = out / "ablation.md"
     text = report.read_text()
     assert "Rows without a finished run" not in text and "runs per row: `lss_splat` 1" in text
+    assert "`lxl_r` 1" in text and "| None (LXL-R, radar only; not in the paper) |" in text
     assert "- **Preset**: `smoke` (experiment `smoke`" in text and str(tmp_path) not in text
     assert (out / "ablation.png").exists()
     # re-running the sweep skips every finished run
     p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)
     assert p.returncode == 0
-    assert len([r for r in runs_of_experiment(uri, "ablation") if "sweep_parent" not in r.data.tags]) == 6
-    assert (p.stdout + p.stderr).count("skipping: run") == 6
+    assert len([r for r in runs_of_experiment(uri, "ablation") if "sweep_parent" not in r.data.tags]) == n
+    assert (p.stdout + p.stderr).count("skipping: run") == n
 
 
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_slurm"])
