@@ -20,6 +20,7 @@ axes:
 seeds: [0, 1, 2]
 table:
   row_key: model
+  references: [lxl_r]   # the report's paired differences: LXL - LXL-R (what the camera adds)
   row_header: [Method, Modality]
   regions:
     within_70m: within 70 m

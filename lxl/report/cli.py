@@ -1,31 +1,36 @@
 """``lxl-report``: regenerate a paper table from the MLflow runs of a sweep.
 
     lxl-report sweeps/ablation.yaml --preset small [--output DIR] [--report PATH] [--overwrite]
+               [--resamples 1000] [--bootstrap-seed 0] [--dataset-root DIR]
 
 Reads the sweep's FINISHED runs from the MLflow store under ``--output`` (the folder ``lxl-sweep`` wrote; it prints
 this command when it ends). The preset and the dataset a table reports are read from the runs' tags and params,
 never assumed: ``--preset`` picks the runs of one preset of the sweep file; without it the runs must all have one
-preset. A table never mixes presets or datasets. Writes ``<output>/<sweep>.md`` (or ``--report``) and a PNG plot
-next to it, atomically; an existing file outside the output folder, or one tracked by git (e.g. a committed
-``reports/<sweep>.md``), is replaced only with ``--overwrite``.
+preset. A table never mixes presets or datasets. Cells are the mean over seeds with its 95 % t-interval; with
+``table.references`` in the sweep file, every other row's paired difference to each reference gets a cluster
+bootstrap interval computed from the runs' prediction files (docs/statistics.md). Writes ``<output>/<sweep>.md``
+(or ``--report``), a PNG plot and the numbers as JSON next to it, atomically; an existing file outside the output
+folder, or one tracked by git (e.g. a committed ``reports/<sweep>.md``), is replaced only with ``--overwrite``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 from lxl.eval.metric_names import AP_FORMULAS, R11, R40, TJ4D_AP, primary_region
 from lxl.harness.config import default_tracking_uri
 from lxl.harness.sweep_file import SweepFileError, default_output, default_report, load_sweep, preset_of, run_in
-from lxl.io import write_text_atomic
+from lxl.io import write_json_atomic, write_text_atomic
 from lxl.report.runs import ReportError, RunIdentity, select_runs
-from lxl.report.tables import plot, records_from_runs, render_report
+from lxl.report.tables import Book, RunRecord, difference_metrics, records_from_runs, render_report, report_json
 
 PROTOCOL_NAMES = {"vod": "View-of-Delft", "tj4d": "TJ4DRadSet"}
 FORMULA_NAMES = {R11: "R11", R40: "R40", TJ4D_AP: "TJ4D released formula"}
@@ -83,6 +88,82 @@ def _prediction_filter(runs) -> str:
     return "mixed or unknown across runs (" + ", ".join(sorted(seen)) + ")"
 
 
+def _image_encoder_of(r: RunRecord) -> str:
+    """Where a run's image encoder came from: its ``image_encoder`` tag, else what its config says."""
+    tag = r.tags.get("image_encoder")
+    if tag:
+        return tag
+    if "radar" in r.params.get("model.modalities", "") and "camera" not in r.params.get("model.modalities", ""):
+        return "none (radar-only model)"
+    if "image.checkpoint" not in r.params:
+        return "not recorded"
+    ck = r.params["image.checkpoint"]
+    if ck in ("None", "null", ""):
+        return "trained from scratch (`image.checkpoint` null; no `image_encoder` tag recorded)"
+    return f"initialised from `{Path(ck).name}` (`image.checkpoint`; no `image_encoder` tag recorded)"
+
+
+def image_encoders(records: list[RunRecord], rows: list[str]) -> tuple[dict[str, str], str]:
+    """``({row: description}, one line)``: the image encoder of each row's runs (several descriptions joined)."""
+    per_row = {}
+    for row in rows:
+        seen = list(dict.fromkeys(_image_encoder_of(r) for r in records if r.row == row))
+        if seen:
+            per_row[row] = "; ".join(seen)
+    values = set(per_row.values())
+    if len(values) == 1:
+        return per_row, next(iter(values))
+    return per_row, "; ".join(f"`{row}`: {v}" for row, v in per_row.items()) or "not recorded"
+
+
+def check_references(spec, sweep: str) -> list[str]:
+    """The sweep file's ``table.references``: each must be a row of the table."""
+    refs = [str(r) for r in spec.table.get("references") or []]
+    keys = [str(row.key) for row in spec.table.rows]
+    for ref in refs:
+        if ref not in keys:
+            raise ReportError(f"{sweep}: table.references: {ref!r} is not a row of the table (rows: "
+                              f"{', '.join(keys)})")
+    return refs
+
+
+def check_one_run_per_seed(records: list[RunRecord], store: str) -> None:
+    dup = [k for k, n in Counter((r.row, r.seed) for r in records).items() if n > 1]
+    if dup:
+        row, seed = dup[0]
+        ids = [r.run_id[:8] for r in records if (r.row, r.seed) == (row, seed)]
+        raise ReportError(f"{store}: row {row!r} seed {seed} has {len(ids)} finished runs ({', '.join(ids)}); a "
+                          "table takes one run per row and seed (delete the extra runs in MLflow)")
+
+
+def paired_differences(spec, records: list[RunRecord], refs: list[str], protocol: str, resamples: int, seed: int,
+                       dataset_root: Path | None):
+    """``(BootstrapResult or None, why not)``: every row with runs against each reference with runs."""
+    from lxl.report.predictions import Unavailable, load_evidence
+    from lxl.report.stats import bootstrap_table
+
+    if not refs:
+        return None, None
+    if resamples <= 0:
+        return None, "--resamples 0"
+    have = {r.row for r in records}
+    pairs = [(str(row.key), ref) for ref in refs if ref in have for row in spec.table.rows
+             if str(row.key) != ref and str(row.key) in have]
+    if not pairs:
+        return None, "no row and reference both have finished runs"
+    metrics = difference_metrics(spec, primary_region(protocol))
+    used = [r for r in records if any(r.row in p for p in pairs)]
+    t0 = time.perf_counter()
+    try:
+        ev = load_evidence(used, metrics, dataset_root)
+    except Unavailable as e:
+        return None, f"the runs' predictions or ground truth cannot be read: {e}"
+    load_s = time.perf_counter() - t0
+    boot = bootstrap_table(ev.gt, {}, pairs, metrics, protocol, sequences=ev.sequences, resamples=resamples,
+                           seed=seed, tables=ev.tables)
+    return dataclasses.replace(boot, matching_seconds=load_s, seconds=load_s + boot.resampling_seconds), None
+
+
 def tracked_by_git(path: Path) -> bool:
     """Whether ``path`` is a file git tracks (committed or staged) in the repository holding it."""
     try:
@@ -122,8 +203,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="the MLflow store the sweep wrote to (default: the one every lxl command uses, "
                          "$LXL_TRACKING_URI or sqlite:///<cwd>/outputs/mlflow.db)")
     ap.add_argument("--overwrite", action="store_true",
-                    help="replace an existing report / plot outside the output folder or tracked by git (e.g. the "
-                         "committed reports/<sweep>.md); without it such a file is left untouched")
+                    help="replace an existing report / plot / JSON outside the output folder or tracked by git (e.g. "
+                         "the committed reports/<sweep>.md); without it such a file is left untouched")
+    ap.add_argument("--resamples", type=int, default=1000,
+                    help="bootstrap resamples of the paired differences (default 1000; 0: no differences)")
+    ap.add_argument("--bootstrap-seed", type=int, default=0, help="seed of the bootstrap's resampling (default 0)")
+    ap.add_argument("--dataset-root", type=Path, default=None,
+                    help="where the runs' dataset is now, if not at their dataset.root (the bootstrap reads its "
+                         "ground truth and sequence tags)")
     args = ap.parse_args(argv)
     try:
         spec = load_sweep(args.sweep)
@@ -134,7 +221,11 @@ def main(argv: list[str] | None = None) -> int:
         output = default_output(args.sweep, str(folder_preset), args.output)
         report = args.report or default_report(output, stem)
         plot_path = report.with_suffix(".png")
-        check_writable([report, plot_path], output, args.overwrite)
+        json_path = report.with_suffix(".json")
+        check_writable([report, plot_path, json_path], output, args.overwrite)
+        refs = check_references(spec, display_path(args.sweep))
+        if args.resamples < 0:
+            raise ReportError(f"--resamples {args.resamples}: expected 0 (no differences) or more")
         uri = args.tracking_uri or default_tracking_uri()
         db = Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
         if db is not None and not db.exists():
@@ -153,21 +244,35 @@ def main(argv: list[str] | None = None) -> int:
         if not records:
             raise ReportError(f"{store}: no FINISHED run of sweep {stem!r} has final metrics and a "
                               f"{spec.table.row_key!r} param")
+        check_one_run_per_seed(records, store)
+        for n in notes:
+            print(f"lxl-report: {n}", file=sys.stderr)
+        boot, why_not = paired_differences(spec, records, refs, ident.protocol, args.resamples, args.bootstrap_seed,
+                                           args.dataset_root)
     except (SweepFileError, ReportError) as e:
         print(f"lxl-report: error: {e}", file=sys.stderr)
         return 2
-    for n in notes:
-        print(f"lxl-report: {n}", file=sys.stderr)
+    if why_not:
+        print(f"lxl-report: paired differences not computed: {why_not}", file=sys.stderr)
     preset_name = ident.presets[0]
     command = f"lxl-report {display_path(args.sweep)} --preset {preset_name}"
-    plot_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp_png = plot_path.with_name(f".{plot_path.stem}.tmp.png")
-    plot(spec, records, tmp_png)
-    os.replace(tmp_png, plot_path)
     prov = _provenance(command, store, runs, ident, spec.presets[preset_name])
-    text = render_report(spec, records, prov, plot_path.name)
+    prov["image_encoder"], prov["image_encoder_text"] = image_encoders(records, [str(r.key) for r in spec.table.rows])
+    book = Book()
+    text = render_report(spec, records, prov, plot_path.name, boot, why_not, book)
+    seeds = sorted({r.seed for r in records})
+    title = (f"{spec.get('title', spec.name)}\n{ident.dataset}; preset {preset_name}; seeds "
+             f"{', '.join(map(str, seeds))}")
+    from lxl.report.vis import plot_table
+
+    tmp_png = plot_path.with_name(f".{plot_path.stem}.tmp.png")
+    plot_table(spec, book.cells, tmp_png, title)
+    os.replace(tmp_png, plot_path)
+    prov.update({"seeds": seeds, "preset_name": preset_name})
+    write_json_atomic(json_path, report_json(spec, records, prov, book, boot, why_not))
     write_text_atomic(report, text + "\n")
-    print(f"lxl-report: {len(records)} runs of preset {preset_name} -> {report} (+ {plot_path.name})")
+    print(f"lxl-report: {len(records)} runs of preset {preset_name} -> {report} (+ {plot_path.name}, "
+          f"{json_path.name})")
     return 0
 
 

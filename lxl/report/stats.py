@@ -96,6 +96,7 @@ class BootstrapResult:
     resampling_seconds: float
     method: str = METHOD
     notes: list[str] = field(default_factory=list)
+    distribution: np.ndarray | None = None  # (differences, resamples): each difference's bootstrap values
 
     def as_dict(self) -> dict:
         return {"method": self.method, "unit": self.unit, "clusters": self.clusters, "frames": self.frames,
@@ -145,7 +146,8 @@ def bootstrap_table(
 
     Args:
         gt: the ground truth of the evaluated frames (every run is evaluated on the same frames).
-        runs: ``(row, seed)`` -> predictions ``{frame id: KittiLabels}`` (the run's KITTI prediction files).
+        runs: ``(row, seed)`` -> predictions ``{frame id: KittiLabels}`` (the run's KITTI prediction files);
+            runs given in ``tables`` need no entry.
         pairs: ``(row, reference)`` pairs.
         metrics: ``"<region>/<key>"`` or ``(region, key)``, e.g. ``"entire_area/mAP_3d"``.
         protocol: ``vod`` / ``tj4d``.
@@ -164,8 +166,9 @@ def bootstrap_table(
     box = list(dict.fromkeys(b for _, b in parsed))
     notes: list[str] = []
     plan = []  # (pair, seeds)
+    have = set(runs) | set(tables or {})
     for row, ref in pairs:
-        seeds = sorted({s for r, s in runs if r == row} & {s for r, s in runs if r == ref})
+        seeds = sorted({s for r, s in have if r == row} & {s for r, s in have if r == ref})
         if not seeds:
             notes.append(f"{row} vs {ref}: no seed has a run of both; no difference")
             continue
@@ -199,6 +202,7 @@ def bootstrap_table(
         return np.stack(out) if out else np.zeros((0, len(counts)))
 
     differences: list[Difference] = []
+    dist = None
     if plan:
         point = statistic(np.arange(n_units)[None, :])[:, 0]
         with warnings.catch_warnings():
@@ -216,7 +220,7 @@ def bootstrap_table(
                 i += 1
     t2 = time.perf_counter()
     return BootstrapResult(differences, unit, n_units, len(frame_ids), resamples, seed, t2 - t0, t1 - t0, t2 - t1,
-                           notes=notes)
+                           notes=notes, distribution=dist)
 
 
 def full_set_ap(tables: MatchTables) -> dict[str, dict[str, float]]:

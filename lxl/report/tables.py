@@ -1,18 +1,20 @@
-"""Paper tables regenerated from MLflow runs: gather the final metrics of a sweep's runs, aggregate over seeds and
-render markdown in the paper's layout with the paper's numbers and the difference side by side."""
+"""Paper tables regenerated from MLflow runs: gather the final metrics of a sweep's runs, aggregate over seeds (mean
+and 95 % t-interval, :func:`lxl.report.stats.t_interval`) and render markdown in the paper's layout with the paper's
+numbers and the difference side by side, the paired differences between rows (:mod:`lxl.report.stats`) and the
+same numbers as JSON (:func:`report_json`)."""
 
 from __future__ import annotations
 
-import math
 import statistics
 from dataclasses import dataclass, field
 
 from omegaconf import DictConfig, OmegaConf
 
 from lxl.eval.metric_names import BOX_METRICS, map_key
-from lxl.harness.sweep_file import ROW_GROUP
+from lxl.report.stats import CONFIDENCE, BootstrapResult, Interval, t_interval
 
 FINAL = "final"  # metric prefix of the final evaluation (lxl.harness.train)
+SWEEP_ROW_PARAM = "choice/sweep_row"  # the row lxl-sweep records for a run (its generated config group's choice)
 
 
 @dataclass
@@ -25,12 +27,13 @@ class RunRecord:
     metrics: dict[str, float]  # "<region>/<metric>" -> AP
     duration_s: float | None = None
     params: dict[str, str] = field(default_factory=dict)
+    tags: dict[str, str] = field(default_factory=dict)
 
 
 def row_key_of(params: dict[str, str], key: str) -> str | None:
-    """A run's table row: the row lxl-sweep ran it as (param ``choice/sweep_row``), else its value of the table's row
-    axis (``view_transform`` -> its name, ``model`` -> ``model.name``; runs logged before rows were recorded)."""
-    for k in (f"choice/{ROW_GROUP}", key, f"{key}.name", f"choice/{key}"):
+    """A run's row: the row ``lxl-sweep`` recorded, else its value of the table's row axis (``view_transform`` -> its
+    name, ``model`` -> ``model.name``)."""
+    for k in (SWEEP_ROW_PARAM, key, f"{key}.name", f"choice/{key}"):
         if k in params:
             return params[k]
     return None
@@ -48,58 +51,73 @@ def records_from_runs(runs, row_key: str) -> list[RunRecord]:
         if not metrics:
             continue
         dur = (r.info.end_time - r.info.start_time) / 1000 if r.info.end_time and r.info.start_time else None
-        out.append(RunRecord(r.info.run_id, row, int(r.data.params.get("seed", 0)), metrics, dur, dict(r.data.params)))
+        out.append(RunRecord(r.info.run_id, row, int(r.data.params.get("seed", 0)), metrics, dur, dict(r.data.params),
+                             dict(r.data.tags)))
     return out
 
 
-@dataclass
-class Cell:
-    mean: float | None
-    std: float | None
-    n: int
-
-    def fmt(self) -> str:
-        if self.mean is None:
-            return "—"
-        return f"{self.mean:.2f} ± {self.std:.2f}" if self.n > 1 else f"{self.mean:.2f}"
+def aggregate(records: list[RunRecord], row: str, key: str) -> Interval:
+    """The cell of ``row`` for ``key`` (``"<region>/<metric>"``): mean over its runs (seeds) and t-interval."""
+    return t_interval([r.metrics[key] for r in records if r.row == row and key in r.metrics])
 
 
-def aggregate(records: list[RunRecord], row: str, key: str) -> Cell:
-    vals = [r.metrics[key] for r in records if r.row == row and key in r.metrics and r.metrics[key] == r.metrics[key]]
-    if not vals:
-        return Cell(None, None, 0)
-    return Cell(statistics.fmean(vals), statistics.stdev(vals) if len(vals) > 1 else 0.0, len(vals))
+class Book:
+    """Every number a report prints, by row: the cells, the paper's numbers, the differences to the paper (what
+    :func:`report_json` writes, so that the markdown and the JSON cannot disagree)."""
+
+    def __init__(self) -> None:
+        self.cells: dict[str, dict[str, Interval]] = {}
+        self.paper: dict[str, dict[str, float]] = {}
+        self.paper_delta: dict[str, dict[str, float]] = {}
+        self.minutes: dict[str, float] = {}
+
+    def cell(self, records: list[RunRecord], row: str, key: str) -> Interval:
+        c = aggregate(records, row, key)
+        self.cells.setdefault(row, {})[key] = c
+        return c
 
 
-def _delta(ours: Cell, paper: float | None) -> str:
-    if ours.mean is None or paper is None:
-        return "—"
-    return f"{ours.mean - paper:+.2f}"
+def _runs_of(records: list[RunRecord], row: str) -> int:
+    return sum(1 for r in records if r.row == row)
+
+
+def _fmt_cell(c: Interval, row_n: int) -> str:
+    """The cell; its ``n`` is written when it differs from the row's (a metric some runs lack)."""
+    return c.fmt() + (f" (n={c.n})" if c.mean is not None and c.n != row_n else "")
 
 
 def _paper(v) -> str:
     return "—" if v is None else f"{float(v):.2f}"
 
 
-def render_main_tables(spec: DictConfig, records: list[RunRecord]) -> list[str]:
-    """One markdown table per region: label columns, then per metric ours / paper / difference."""
+def render_main_tables(spec: DictConfig, records: list[RunRecord], book: Book) -> list[str]:
+    """One markdown table per region: label columns, the row's number of seeds, then per metric ours / paper /
+    difference."""
     t = spec.table
     lines: list[str] = []
     names = list(t.get("metric_names", t.metrics))
     for region, title in t.regions.items():
         lines += [f"### {title}", ""]
-        header = list(t.row_header)
+        header = list(t.row_header) + ["n"]
         for n in names:
             header += [n, "paper", "Δ"]
         lines.append("| " + " | ".join(header) + " |")
-        lines.append("|" + "|".join(["---"] * len(t.row_header) + [":---:", ":---:", ":---:"] * len(names)) + "|")
+        lines.append("|" + "|".join(["---"] * len(t.row_header) + [":---:"] + [":---:", ":---:", ":---:"] * len(names))
+                     + "|")
         for row in t.rows:
             paper = (row.get("paper") or {}).get(region) if row.get("paper") else None
-            cells = list(row.labels)
+            row_n = _runs_of(records, row.key)
+            cells = list(row.labels) + [str(row_n)]
             for i, metric in enumerate(t.metrics):
-                ours = aggregate(records, row.key, f"{region}/{metric}")
-                p = None if paper is None else paper[i]
-                cells += [ours.fmt(), _paper(p), _delta(ours, None if p is None else float(p))]
+                key = f"{region}/{metric}"
+                ours = book.cell(records, row.key, key)
+                p = None if paper is None else float(paper[i])
+                delta = None if ours.mean is None or p is None else ours.mean - p
+                if p is not None:
+                    book.paper.setdefault(row.key, {})[key] = p
+                if delta is not None:
+                    book.paper_delta.setdefault(row.key, {})[key] = round(delta, 2)
+                cells += [_fmt_cell(ours, row_n), _paper(p), "—" if delta is None else f"{delta:+.2f}"]
             lines.append("| " + " | ".join(str(c) for c in cells) + " |")
         lines.append("")
     return lines
@@ -110,7 +128,7 @@ def breakdown_regions(records: list[RunRecord], prefix: str) -> list[str]:
                   key=lambda s: [float(x) if x.replace(".", "").isdigit() else x for x in s.split("_")[1:]])
 
 
-def render_breakdowns(spec: DictConfig, records: list[RunRecord]) -> list[str]:
+def render_breakdowns(spec: DictConfig, records: list[RunRecord], book: Book) -> list[str]:
     """Distance and lighting breakdown tables (those of the sweep file with the paper's numbers, plus any other
     ``dist_*`` / ``lighting_*`` regions the runs logged)."""
     t = spec.table
@@ -131,30 +149,80 @@ def render_breakdowns(spec: DictConfig, records: list[RunRecord]) -> list[str]:
         if not regions:
             continue
         lines += [f"### {b.title}", ""]
-        header = list(t.row_header)
+        header = list(t.row_header) + ["n"]
         for m in b.metrics:
             for r in regions:
                 header += [f"{m.replace('mAP_', '').upper()} mAP {b.regions[r]}"] + (["paper"] if b.paper else [])
         lines.append("| " + " | ".join(header) + " |")
         lines.append("|" + "|".join(["---"] * len(header)) + "|")
         for row in t.rows:
-            cells = list(row.labels)
+            row_n = _runs_of(records, row.key)
+            cells = list(row.labels) + [str(row_n)]
             for m in b.metrics:
                 for r in regions:
-                    cells.append(aggregate(records, row.key, f"{r}/{m}").fmt())
+                    cells.append(_fmt_cell(book.cell(records, row.key, f"{r}/{m}"), row_n))
                     if b.paper:
                         pr = (b.paper.get(row.key) or {}).get(m)
-                        cells.append(_paper(pr[list(b.regions).index(r)] if pr is not None else None))
+                        p = float(pr[list(b.regions).index(r)]) if pr is not None else None
+                        if p is not None:
+                            book.paper.setdefault(row.key, {})[f"{r}/{m}"] = p
+                        cells.append(_paper(p))
             lines.append("| " + " | ".join(str(c) for c in cells) + " |")
         lines.append("")
     return lines
 
 
-def render_report(spec: DictConfig, records: list[RunRecord], provenance: dict, plot_name: str | None) -> str:
+def difference_metrics(spec: DictConfig, primary: str, metric: str = "mAP_3d") -> list[str]:
+    """The metrics the paired differences are taken on: ``mAP_3d`` of the protocol's primary region, then of the
+    table's other regions."""
+    regions = [primary] + [r for r in spec.table.regions if r != primary]
+    return [f"{r}/{metric}" for r in regions]
+
+
+def render_differences(spec: DictConfig, boot: BootstrapResult | None, why_not: str | None) -> list[str]:
+    """The paired differences table (row - reference) with the method stated, or why there is none."""
     t = spec.table
+    refs = list(t.get("references") or [])
+    if not refs:
+        return []
+    lines = ["### Paired differences to the reference rows", ""]
+    if boot is None:
+        return lines + [f"Not computed: {why_not}.", ""]
+    labels = {row.key: " / ".join(str(v) for v in row.labels) for row in t.rows}
+    regions = dict(t.regions)
+    unit = f"{boot.clusters} sequences ({boot.frames} frames)" if boot.unit == "sequence" else \
+        f"{boot.clusters} frames (the frames have no `sequence` tag, so frames, not sequences, are resampled)"
+    lines += [f"Δ = row − reference of the official AP (percentage points), the mean over the seeds both rows have "
+              f"of the same-seed difference. 95 % interval: {boot.method}; resampled unit: {unit}; "
+              f"{boot.resamples} resamples, seed {boot.seed}; per resample Δ is the mean over seeds of "
+              f"AP_row(resample) − AP_reference(resample), each AP the official evaluator's on the resampled frames. "
+              f"P(Δ>0) = share of resamples with Δ > 0. **Bold**: the interval excludes 0. It measures how much the "
+              f"difference depends on which validation {boot.unit}s were drawn, for these trained models (seed "
+              f"spread: the table's t-intervals). Took {boot.seconds:.1f} s "
+              f"(matching {boot.matching_seconds:.1f} s, resampling {boot.resampling_seconds:.1f} s).", ""]
+    lines += [f"> {n}." for n in boot.notes] + ([""] if boot.notes else [])
+    lines += ["| row | reference | metric | Δ | 95 % CI | P(Δ>0) | seeds |", "|---|---|---|:---:|:---:|:---:|:---:|"]
+    for d in boot.differences:
+        region, _, key = d.metric.partition("/")
+        delta = f"{d.delta:+.2f}"
+        ci = f"[{d.ci95[0]:+.2f}, {d.ci95[1]:+.2f}]"
+        if d.excludes_zero:
+            delta, ci = f"**{delta}**", f"**{ci}**"
+        lines.append(f"| {labels.get(d.row, d.row)} | {labels.get(d.reference, d.reference)} | "
+                     f"{key} {regions.get(region, region)} | {delta} | {ci} | {d.p_improvement:.3f} | "
+                     f"{len(d.seeds)} ({', '.join(map(str, d.seeds))}) |")
+    lines.append("")
+    return lines
+
+
+def render_report(spec: DictConfig, records: list[RunRecord], provenance: dict, plot_name: str | None,
+                  boot: BootstrapResult | None = None, why_not: str | None = None,
+                  book: Book | None = None) -> str:
+    t = spec.table
+    book = book if book is not None else Book()
     rows_with_runs = [row.key for row in t.rows if any(r.row == row.key for r in records)]
     seeds = sorted({r.seed for r in records})
-    per_row = {row.key: sum(1 for r in records if r.row == row.key) for row in t.rows}
+    per_row = {row.key: _runs_of(records, row.key) for row in t.rows}
     lines = [f"# {spec.get('title', spec.name)}", ""]
     lines += [
         f"Generated by `{provenance['command']}` from {len(records)} finished MLflow runs "
@@ -163,12 +231,14 @@ def render_report(spec: DictConfig, records: list[RunRecord], provenance: dict, 
         f"- **Dataset**: {provenance['dataset']}.",
         f"- **Preset**: {provenance['preset']}.",
         f"- **Seeds**: {len(seeds)} ({', '.join(map(str, seeds)) or 'none'}); runs per row: "
-        + ", ".join(f"`{k}` {v}" for k, v in per_row.items()) + ". Cells are mean ± sample std over seeds "
-        "(a single value when one seed).",
+        + ", ".join(f"`{k}` {v}" for k, v in per_row.items()) + f". Cells are the mean over seeds ± the half-width "
+        f"of its {int(CONFIDENCE * 100)} % t-interval (Student t with n − 1 degrees of freedom; `n` = seeds of the "
+        "row, written in the cell where a metric has fewer); a single seed shows the value alone (n=1: no interval).",
         f"- **Metric**: official {provenance['protocol']} AP ({provenance['ap_formula']}), in percent; the headline "
         f"number is `mAP_3d` in `{provenance['primary_region']}`; `paper` is the LXL paper's number for its real "
         "dataset and full schedule, `Δ` = ours − paper.",
         f"- **Predictions filtered before evaluation**: {provenance.get('prediction_filter', 'unknown')}.",
+        f"- **Image encoder**: {provenance.get('image_encoder_text', 'not recorded')}.",
         f"- **Code**: git `{provenance['git_commit']}`.",
         "",
     ]
@@ -178,46 +248,51 @@ def render_report(spec: DictConfig, records: list[RunRecord], provenance: dict, 
     missing = [row.key for row in t.rows if row.key not in rows_with_runs]
     if missing:
         lines += [f"Rows without a finished run: {', '.join(f'`{m}`' for m in missing)}.", ""]
-    lines += render_main_tables(spec, records)
+    lines += render_main_tables(spec, records, book)
+    lines += render_differences(spec, boot, why_not)
     durations = {row.key: [r.duration_s for r in records if r.row == row.key and r.duration_s] for row in t.rows}
     if any(durations.values()):
         lines += ["### Training time per run", "", "| " + " | ".join(t.row_header) + " | minutes |",
                   "|" + "|".join(["---"] * (len(t.row_header) + 1)) + "|"]
         for row in t.rows:
             d = durations[row.key]
-            lines.append("| " + " | ".join(row.labels) + f" | {statistics.fmean(d) / 60:.1f} |" if d else
+            if d:
+                book.minutes[row.key] = round(statistics.fmean(d) / 60, 1)
+            lines.append("| " + " | ".join(row.labels) + f" | {book.minutes[row.key]:.1f} |" if d else
                          "| " + " | ".join(row.labels) + " | — |")
         lines.append("")
-    lines += render_breakdowns(spec, records)
+    lines += render_breakdowns(spec, records, book)
     if plot_name:
         lines += [f"![{spec.name}]({plot_name})", ""]
     return "\n".join(lines)
 
 
-def plot(spec: DictConfig, records: list[RunRecord], path) -> None:
-    """Grouped bars of the mAP per row and region: ours (mean, std error bars) next to the paper's."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t = spec.table
-    regions = list(t.regions)
-    metric = t.metrics[-1]
-    rows = list(t.rows)
-    fig, axes = plt.subplots(1, len(regions), figsize=(5.5 * len(regions), 3.8), squeeze=False)
-    for ax, region in zip(axes[0], regions):
-        xs = range(len(rows))
-        ours = [aggregate(records, r.key, f"{region}/{metric}") for r in rows]
-        paper = [None if not r.get("paper") else float(r.paper[region][-1]) for r in rows]
-        ax.bar([x - 0.2 for x in xs], [o.mean or 0 for o in ours], 0.4, yerr=[o.std or 0 for o in ours],
-               label="ours", color="#1f77b4", capsize=3)
-        ax.bar([x + 0.2 for x in xs], [p if p is not None else math.nan for p in paper], 0.4, label="paper",
-               color="#bbbbbb")
-        ax.set_xticks(list(xs), [r.key for r in rows], rotation=30, ha="right", fontsize=8)
-        ax.set_title(f"{t.regions[region]}: {t.get('metric_names', t.metrics)[-1]}", fontsize=9)
-        ax.set_ylabel("AP (%)")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+def report_json(spec: DictConfig, records: list[RunRecord], provenance: dict, book: Book,
+                boot: BootstrapResult | None, why_not: str | None) -> dict:
+    """The report's numbers as data: every cell (mean, t-interval half-width, n), the paper's numbers and the
+    differences to them, the paired differences and the bootstrap's settings, and the provenance."""
+    rows = []
+    for row in spec.table.rows:
+        rows.append({
+            "key": row.key, "labels": [str(v) for v in row.labels],
+            "seeds": sorted(r.seed for r in records if r.row == row.key),
+            "runs": [r.run_id for r in records if r.row == row.key],
+            "metrics": {k: c.as_dict() for k, c in book.cells.get(row.key, {}).items()},
+            "paper": book.paper.get(row.key, {}), "paper_delta": book.paper_delta.get(row.key, {}),
+            "training_minutes": book.minutes.get(row.key),
+            "image_encoder": provenance.get("image_encoder", {}).get(row.key),
+        })
+    if boot is not None:
+        bootstrap = {"computed": True, **boot.as_dict()}
+    else:
+        bootstrap = {"computed": False, "reason": why_not}
+    return {
+        "title": str(spec.get("title", spec.name)), "sweep": str(spec.name),
+        "references": [str(r) for r in spec.table.get("references") or []],
+        "rows": rows,
+        "differences": [d.as_dict() for d in boot.differences] if boot is not None else [],
+        "bootstrap": bootstrap,
+        "cells": {"statistic": "mean over seeds", "ci95": "half-width of the 95 % Student-t interval over seeds "
+                  "(null for one seed)", "confidence": CONFIDENCE},
+        **{k: v for k, v in provenance.items() if k != "image_encoder_text"},
+    }

@@ -1,5 +1,6 @@
-"""Figures like the paper's (Fig. "visualization"): the camera image with projected GT (orange) and predicted
-(blue) 3-D boxes, and the BEV with radar points (grey), GT, predictions and the ego vehicle (red triangle)."""
+"""Figures: like the paper's (Fig. "visualization"), the camera image with projected GT (orange) and predicted
+(blue) 3-D boxes and the BEV with radar points (grey), GT, predictions and the ego vehicle (red triangle); and the
+report's bar chart of a table (:func:`plot_table`)."""
 
 from __future__ import annotations
 
@@ -77,3 +78,79 @@ def draw_bev(sample: Sample, pred_boxes, scores, grid: Grid, path: Path | None =
     ego = to_px(np.array([[x0 + 0.5, 0.0], [x0 - 1.0, 1.0], [x0 - 1.0, -1.0]]))
     cv2.fillConvexPoly(img, np.clip(ego, 0, [w - 1, h - 1]).astype(np.int32), (0, 0, 255))
     return _write(img, path) if path is not None else img
+
+
+def bar_data(spec, cells: dict) -> dict[str, list[tuple[str, float, float | None, int]]]:
+    """What :func:`plot_table` draws per region: ``(row, mean, whisker half-length or None, n)`` of each row
+    (mean NaN without runs; no whisker for a single seed)."""
+    t = spec.table
+    metric = t.metrics[-1]
+    out = {}
+    for region in t.regions:
+        bars = []
+        for r in t.rows:
+            c = cells.get(r.key, {}).get(f"{region}/{metric}")
+            bars.append((str(r.key), np.nan if c is None or c.mean is None else c.mean,
+                         None if c is None else c.half_width, 0 if c is None else c.n))
+        out[region] = bars
+    return out
+
+
+def plot_table(spec, cells: dict, path: Path, title: str) -> Path:
+    """The report's figure: per region of the table, our headline metric (the table's last, e.g. mAP) of each
+    row, the mean over seeds with its 95 % t-interval as whiskers (none for a single seed); the paper's numbers
+    in a panel of their own (its dataset and schedule: not comparable). Rows are named by their labels.
+
+    Args:
+        spec: the sweep file. cells: ``{row: {"<region>/<metric>": lxl.report.stats.Interval}}``.
+        title: the figure's title (dataset, preset, seeds).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = spec.table
+    regions = list(t.regions)
+    name = list(t.get("metric_names", t.metrics))[-1]
+    rows = list(t.rows)
+    data = bar_data(spec, cells)
+    names = ["\n".join(str(v) for v in r.labels) for r in rows]
+    has_paper = any(r.get("paper") for r in rows)
+    n_panels = len(regions) + (1 if has_paper else 0)
+    fig, axes = plt.subplots(1, n_panels, figsize=(max(5.0, 0.9 * len(rows) + 2.0) * n_panels, 4.6), squeeze=False)
+    xs = np.arange(len(rows))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (ax, region) in enumerate(zip(axes[0], regions)):
+        bars = data[region]
+        means = [m for _, m, _, _ in bars]
+        ax.bar(xs, means, 0.6, color=colours[i % len(colours)])
+        err = [(j, h) for j, (_, _, h, _) in enumerate(bars) if h is not None]
+        if err:
+            ax.errorbar([xs[j] for j, _ in err], [means[j] for j, _ in err], yerr=[h for _, h in err], fmt="none",
+                        ecolor="black", capsize=4, lw=1)
+        for j, (_, m, _, n) in enumerate(bars):
+            if n:
+                ax.annotate(f"n={n}", (xs[j], 0), xytext=(0, 2), textcoords="offset points", ha="center",
+                            fontsize=6, color="white" if m > 0 else "black")
+        ax.set_xticks(xs, names, rotation=35, ha="right", fontsize=7)
+        ax.set_title(f"ours: {t.regions[region]} — {name}\n(mean over seeds, 95 % t-interval)", fontsize=8)
+        ax.set_ylabel("AP (%)")
+    if has_paper:
+        ax = axes[0][-1]
+        width = 0.8 / len(regions)
+        for i, region in enumerate(regions):
+            vals = [float(r.paper[region][-1]) if r.get("paper") and region in r.paper else np.nan for r in rows]
+            ax.bar(xs - 0.4 + width * (i + 0.5), vals, width, color=colours[i % len(colours)], alpha=0.45,
+                   label=t.regions[region])
+        ax.set_xticks(xs, names, rotation=35, ha="right", fontsize=7)
+        ax.set_title(f"the paper's {name} (its dataset and schedule: not comparable)", fontsize=8)
+        ax.set_ylabel("AP (%)")
+        ax.legend(fontsize=6)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

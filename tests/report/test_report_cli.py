@@ -8,6 +8,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from scipy import stats
 
 from lxl.harness.sweep import primary_summary
 from lxl.harness.sweep_file import load_sweep, report_command
@@ -64,6 +65,12 @@ def store(tmp_path):
     return out
 
 
+def _pm(*values) -> str:
+    """A cell as the report writes it: the mean and the half-width of the 95 % t-interval (scipy)."""
+    half = stats.t.ppf(0.975, len(values) - 1) * stats.sem(values)
+    return f"{sum(values) / len(values):.2f} ± {half:.2f}"
+
+
 def _row(text: str, prefix: str) -> list[str]:
     line = next(line for line in text.splitlines() if line.startswith(prefix))
     return [c.strip() for c in line.strip("|").split("|")]
@@ -76,12 +83,13 @@ def test_report_table(store, tmp_path):
     assert (tmp_path / "reports" / "ablation.png").stat().st_size > 1000
     lines = text.splitlines()
     cells = _row(text, "| Splatting | None |")
-    # EAA: Car mean 11 +- 1.41 over 2 seeds; paper 38.05; delta -27.05
-    assert cells[2:5] == ["11.00 ± 1.41", "38.05", "-27.05"]
+    # EAA: Car mean 11 over 2 seeds (10, 12) with its t-interval; paper 38.05; delta -27.05
+    assert cells[2] == "2" and cells[3:6] == [_pm(10.0, 12.0), "38.05", "-27.05"]
+    assert _pm(10.0, 12.0) == "11.00 ± 12.71"  # t(0.975, 1 dof) = 12.71 times sem 1
     # EAA mAP = mean((10+30)/3, (12+30)/3) = 13.67
-    assert cells[11] == "13.67 ± 0.47" and cells[12] == "50.39" and cells[13] == "-36.72"
+    assert cells[12] == _pm(40 / 3, 14.0) and cells[13] == "50.39" and cells[14] == "-36.72"
     s = next(line for line in lines if line.startswith("| Sampling | None |"))
-    assert "| 20.00 | 42.63 | -22.63 |" in s  # one seed: no +-
+    assert "| Sampling | None | 1 | 20.00 | 42.63 | -22.63 |" in s  # one seed: no +-, n=1
     crn = next(line for line in lines if line.startswith("| Sampling | 3D Occupancy Grids (CRN) |"))
     assert crn.count("—") == 8  # no finished run: ours and delta empty, paper kept
     assert "Rows without a finished run: `depth_supervised`, `crn_occupancy`, `lxl_occupancy`, `depth_sampling`" in text
@@ -91,7 +99,11 @@ def test_report_table(store, tmp_path):
     # the distance breakdown the runs logged gets its own table
     assert "### Object distance (this run's dataset)" in text
     dist = next(line for line in lines if line.startswith("| Splatting | None |") and "6.00" in line)
-    assert "6.00 ± 1.41" in dist and "7.00 ± 1.41" in dist
+    assert _pm(5.0, 7.0) in dist and _pm(6.0, 8.0) in dist
+    # no prediction files in these fake runs: the differences table says why it is empty
+    assert "### Paired differences to the reference rows" in text
+    assert "Not computed: the runs' predictions or ground truth cannot be read: 3 of 3 runs have no predictions/" \
+        in text
 
 
 def test_report_has_no_machine_path(store, tmp_path):
@@ -130,11 +142,11 @@ def test_mixed_presets_need_a_choice(store, tmp_path, capsys):
     # picking one filters: the smoke run's 80.0 is not in the small table, the smoke table has only it
     assert report_main([str(SWEEP), "--output", str(store), "--report", str(report), "--preset", "small"]) == 0
     assert "left out 1 run(s) of other presets: smoke (1 run)" in capsys.readouterr().err
-    assert _row(report.read_text(), "| Sampling | None |")[2] == "20.00"
+    assert _row(report.read_text(), "| Sampling | None |")[3] == "20.00"
     smoke = tmp_path / "smoke.md"
     assert report_main([str(SWEEP), "--output", str(store), "--report", str(smoke), "--preset", "smoke"]) == 0
     text = smoke.read_text()
-    assert _row(text, "| Sampling | None |")[2] == "80.00" and _row(text, "| Splatting | None |")[2] == "—"
+    assert _row(text, "| Sampling | None |")[3] == "80.00" and _row(text, "| Splatting | None |")[3] == "—"
     assert "- **Preset**: `smoke`" in text
 
 
@@ -196,18 +208,18 @@ def test_tj4d_report(tj4d_store, tmp_path, capsys):
                         "--preset", "small"]) == 0
     text = report.read_text()
     assert "### within 70 m" in text
-    assert _row(text, "| LXL-R | R |")[2:8] == ["20.00", "30.79", "-10.79", "30.00", "38.42", "-8.42"]
-    assert _row(text, "| LXL | R+C |")[2:5] == ["25.00 ± 1.41", "36.32", "-11.32"]  # not the paper run's 70
+    assert _row(text, "| LXL-R | R |")[2:9] == ["1", "20.00", "30.79", "-10.79", "30.00", "38.42", "-8.42"]
+    assert _row(text, "| LXL | R+C |")[2:6] == ["2", _pm(24.0, 26.0), "36.32", "-11.32"]  # not the paper run's 70
     assert "official TJ4DRadSet AP (TJ4D released formula)" in text and "`mAP_3d` in `within_70m`" in text
     assert "- **Preset**: `small` (experiment `small_tj4d`; read from the runs' tags and params)." in text
     assert "synthetic TJ4DRadSet layout (300 frames" in text
     dark = _row(text.split("### Lighting conditions (TJ4DRadSet)")[1], "| LXL | R+C |")
-    assert dark[2:4] == ["22.00 ± 1.41", "22.50"]  # lighting_dark 3D mAP and the paper's
+    assert dark[2:5] == ["2", _pm(21.0, 23.0), "22.50"]  # lighting_dark 3D mAP and the paper's
     assert "### Object distance (TJ4DRadSet)" in text
     paper = tmp_path / "paper.md"
     assert report_main([str(TJ4D_SWEEP), "--output", str(tj4d_store), "--report", str(paper),
                         "--preset", "paper"]) == 0
-    assert _row(paper.read_text(), "| LXL | R+C |")[2] == "70.00"
+    assert _row(paper.read_text(), "| LXL | R+C |")[3] == "70.00"
 
 
 def test_presets_of_one_experiment_are_told_apart_by_their_values(tmp_path, capsys):
@@ -233,7 +245,7 @@ def test_presets_of_one_experiment_are_told_apart_by_their_values(tmp_path, caps
     assert report_main([str(sweep), "--output", str(out), "--report", str(report), "--preset", "small"]) == 0
     text = report.read_text()
     assert "- **Preset**: `small` (experiment `lxl_tj4d`, overrides `dataset.image_scale=0.375" in text
-    assert _row(text, "| LXL | R+C |")[2] == "24.00"  # not the paper run's 70
+    assert _row(text, "| LXL | R+C |")[3] == "24.00"  # not the paper run's 70
 
 
 def test_table_regions_must_be_the_runs_protocol(tj4d_store, tmp_path, capsys):
