@@ -120,7 +120,7 @@ class ImageConfig:
     neck_channels: int = MISSING
     num_csp_blocks: int | None = MISSING
     channels: int | None = MISSING
-    checkpoint: str | None = MISSING
+    checkpoint: str | None = MISSING  # a file, or "pretrain" (the lxl-pretrain file of this config)
     freeze: Any = MISSING  # true, false or auto
     norm_eval: bool = MISSING
 
@@ -251,6 +251,66 @@ class EvalConfig(TrainConfig):
     dataset_root: str | None = MISSING
 
 
+@dataclass
+class PretrainDataConfig:
+    """``pretrain.data``: the synthetic pretraining set (:class:`lxl.data.synthetic.SynthConfig` and where it lives)."""
+
+    format: str = MISSING
+    seed: int = MISSING
+    frames: int = MISSING
+    image_size: list[int] = MISSING
+    image_scale: float = MISSING
+    root: str = MISSING
+
+
+@dataclass
+class PretrainHeadConfig:
+    """``pretrain.head``: :class:`lxl.image.pretrain_head.CenterNet2DHead` arguments (channels and strides wired)."""
+
+    feat_channels: int = MISSING
+    min_overlap: float = MISSING
+
+
+@dataclass
+class PretrainDecodeConfig:
+    """``pretrain.decode``: :meth:`lxl.image.pretrain_head.CenterNet2DHead.decode` arguments."""
+
+    top_k: int = MISSING
+    nms_iou: float = MISSING
+    max_per_image: int = MISSING
+    score_threshold: float = MISSING
+
+
+@dataclass
+class PretrainConfig:
+    """``pretrain`` of ``conf/pretrain.yaml``: the recipe of :mod:`lxl.harness.pretrain`."""
+
+    data: PretrainDataConfig = MISSING
+    classes: list[str] = MISSING
+    image_mean: list[float] = MISSING
+    image_std: list[float] = MISSING
+    seed: int = MISSING
+    epochs: int = MISSING
+    batch_size: int = MISSING
+    lr: float = MISSING
+    weight_decay: float = MISSING
+    warmup_steps: int = MISSING
+    grad_clip: float = MISSING
+    flip_prob: float = MISSING
+    cache_images: bool = MISSING
+    checkpoint_every: int = MISSING
+    progress: bool = MISSING
+    head: PretrainHeadConfig = MISSING
+    decode: PretrainDecodeConfig = MISSING
+
+
+@dataclass
+class PretrainAppConfig(TrainConfig):
+    """``conf/pretrain.yaml`` (``lxl-pretrain``): ``train.yaml`` (the presets' image and dataset) plus the recipe."""
+
+    pretrain: PretrainConfig = MISSING
+
+
 #: group -> schema; each is stored as ``<group>/<group>_schema`` (what the group's YAMLs list in their defaults)
 GROUPS: dict[str, type] = {
     "grid": GridConfig,
@@ -264,7 +324,7 @@ GROUPS: dict[str, type] = {
     "tracking": TrackingConfig,
 }
 #: primary config -> schema, stored as ``<name>_schema``
-PRIMARY: dict[str, type] = {"train": TrainConfig, "eval": EvalConfig}
+PRIMARY: dict[str, type] = {"train": TrainConfig, "eval": EvalConfig, "pretrain": PretrainAppConfig}
 
 
 def schema_name(group: str) -> str:

@@ -134,13 +134,16 @@ def sweep_overrides(spec: DictConfig, preset: DictConfig, seeds: list[int], outp
 
 
 def prepare(first_overrides: list[str]):
-    """Compose the first job's config and make its dataset and statistics (once, in the parent)."""
+    """Compose the first job's config and make its dataset, statistics and lxl-pretrain image checkpoint (once, in
+    the parent)."""
     from lxl.api import compose
     from lxl.data.pipeline import ensure_dataset, feature_stats
+    from lxl.harness.pretrain import resolve_image_checkpoint
 
     cfg = compose([o for o in first_overrides if not o.startswith("hydra") or o.startswith("hydra.searchpath=")])
     ensure_dataset(cfg)
     feature_stats(cfg, progress=True)
+    resolve_image_checkpoint(cfg, progress=True)  # image.checkpoint=pretrain: made once here, before the jobs start
     return cfg
 
 

@@ -23,7 +23,7 @@ from omegaconf import DictConfig
 
 from lxl.api import config_dir
 from lxl.errors import DataFormatError
-from lxl.harness import rundir
+from lxl.harness import pretrain, rundir
 from lxl.harness.config import ConfigError, check_run_config, config_hash, flatten, resolved_container
 from lxl.harness.runtime import (
     DistInfo,
@@ -63,7 +63,7 @@ def run(cfg: DictConfig) -> dict | None:
     run_dir = run_dir_of(cfg)
     dist, tracker, stop = DistInfo(), None, None
     try:
-        check_run_config(cfg)
+        check_run_config(pretrain.checkable(cfg))  # image.checkpoint=pretrain: its recipe checked, its file made later
         rundir.claim(run_dir, bool(cfg.resume))
         device = pick_device(cfg.trainer.device)
         dist = init_distributed(device.type)

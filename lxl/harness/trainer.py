@@ -25,6 +25,7 @@ from lxl.data.torch_data import Collate
 from lxl.eval import flatten as flatten_metrics
 from lxl.eval import metric_names as mn
 from lxl.harness import checkpoint as ckpt
+from lxl.harness import pretrain
 from lxl.harness.config import config_hash, flatten, resolved_container, resume_mismatch
 from lxl.harness.predict import evaluate_predictions, predict_split
 from lxl.harness.runtime import (
@@ -145,7 +146,11 @@ class Trainer:
         if self.dist.main:
             ensure_dataset(cfg, progress=self.progress)
             feature_stats(cfg, progress=self.progress)
+            # image.checkpoint=pretrain -> the lxl-pretrain file (made on first use, under its lock)
+            self.model_cfg = pretrain.resolve_image_checkpoint(cfg, progress=self.progress)
         barrier(self.dist)
+        if not self.dist.main:
+            self.model_cfg = pretrain.resolve_image_checkpoint(cfg)  # the file rank 0 made
         self.stats = feature_stats(cfg)
         self.train_set = build_dataset(cfg, cfg.dataset.train_split, True, self.stats, seed=int(cfg.seed))
         self.val_set = build_dataset(cfg, cfg.dataset.val_split, False, self.stats)
@@ -154,7 +159,9 @@ class Trainer:
             reader.frame_ids = reader.frame_ids[: int(self.tc.limit_val_frames)]
             self.val_set.reader = reader
         self.collate = Collate(tuple(cfg.dataset.classes), with_images=self.train_set.reader.images)
-        self.model = build_model(cfg).to(self.device)
+        self.model = build_model(self.model_cfg).to(self.device)
+        if self.dist.main:  # where the image encoder comes from: the run's log and the MLflow tag image_encoder
+            pretrain.report_encoder(self.model_cfg, self.model, self.tracker)
         self.net = self.model
         if self.dist.world > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
@@ -183,7 +190,8 @@ class Trainer:
             "rng": ckpt.rng_state(), "epoch": s.epoch, "step_in_epoch": s.step_in_epoch,
             "global_step": s.global_step, "best_metric": s.best_metric, "best_epoch": s.best_epoch,
             "mlflow_run_id": self.tracker.run_id or "", "history": json.dumps(s.history), "config_hash": self.hash,
-            "config": OmegaConf.to_yaml(OmegaConf.create(resolved_container(self.cfg))),
+            # the config the model was built from (image.checkpoint=pretrain as its file, which lxl-eval reads)
+            "config": OmegaConf.to_yaml(OmegaConf.create(resolved_container(self.model_cfg))),
         }
 
     def save(self, name: str = ckpt.LAST) -> None:

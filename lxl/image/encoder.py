@@ -7,6 +7,9 @@ The constructor takes plain numbers, strings and bools named as in ``conf/image/
 ``ImageEncoder(**cfg.image)`` works; the values live in that file only (no defaults here but ``arch``, which it does
 not set). It holds LXL's YOLOX-S + ``input_proj`` (128 -> 384), randomly initialised and trainable; with
 ``checkpoint=<yolox_s .pth>`` its ``freeze: auto`` freezes backbone and neck with ``norm_eval: false``, as LXL does.
+``checkpoint="pretrain"`` names the ``lxl-pretrain`` file of the config (``docs/pretraining.md``), which the harness
+resolves before it builds the model; built directly, the encoder is then set up as configured (frozen under ``auto``)
+with random weights, and says so in a WARNING.
 
 Input convention: the COCO YOLOX weights were trained on BGR 0-255 images without mean/std; LXL nevertheless feeds
 VoD-normalised images (``lxl.data.torch_data.normalize_images``) into the frozen backbone.
@@ -19,7 +22,7 @@ from torch import Tensor, nn
 from lxl.image.backbone import CSPDarknet
 from lxl.image.depth_head import ImageProjection
 from lxl.image.neck import YOLOXPAFPN
-from lxl.image.pretrained import LoadReport, load_yolox_checkpoint
+from lxl.image.pretrained import PRETRAIN, LoadReport, load_yolox_checkpoint
 from lxl.image.pretrained import freeze as freeze_module
 
 log = logging.getLogger(__name__)
@@ -34,7 +37,8 @@ class ImageEncoder(nn.Module):
         neck_channels: YOLOXPAFPN out_channels (YOLOX-S 128).
         num_csp_blocks: bottlenecks per neck CSPLayer; None = ``max(round(3 * deepen_factor), 1)`` (1 for YOLOX-S).
         channels: C_I of the shared 1x1 projection (LXL 384); None = no projection (C_I = neck_channels).
-        checkpoint: local mmdet YOLOX checkpoint to load into backbone and neck, or None (random init).
+        checkpoint: local mmdet YOLOX checkpoint to load into backbone and neck, or None (random init), or
+            ``"pretrain"``: the ``lxl-pretrain`` file, resolved by the harness (here: not loaded, see above).
         freeze: freeze backbone and neck (the projection stays trainable): True, False, or ``"auto"`` = freeze iff a
             checkpoint is given.
         norm_eval: when frozen, pin the frozen BatchNorms to eval mode (see :mod:`lxl.image.pretrained`).
@@ -48,6 +52,7 @@ class ImageEncoder(nn.Module):
         strides: stride of each returned level, finest first.
         frozen: whether backbone and neck are frozen.
         load_report: the :class:`LoadReport` when a checkpoint was loaded, else None.
+        pending_checkpoint: True when ``checkpoint="pretrain"`` was given unresolved (random weights).
     """
 
     def __init__(self, deepen_factor: float, widen_factor: float, neck_channels: int, num_csp_blocks: int | None,
@@ -70,7 +75,12 @@ class ImageEncoder(nn.Module):
         self.strides: tuple[int, ...] = self.backbone.strides
         self.frozen = freeze
         self.load_report: LoadReport | None = None
-        if checkpoint is not None:
+        self.pending_checkpoint = checkpoint == PRETRAIN
+        if self.pending_checkpoint:
+            log.warning("ImageEncoder: image.checkpoint=%s is not resolved here: backbone and neck keep RANDOM "
+                        "weights%s. lxl-train / lxl-sweep load the lxl-pretrain file; from Python use "
+                        "lxl.harness.pretrain.build_model(cfg)", PRETRAIN, " (frozen)" if freeze else "")
+        elif checkpoint is not None:
             self.load_report = load_yolox_checkpoint(self.backbone, self.neck, checkpoint)
         if freeze:
             if checkpoint is None:

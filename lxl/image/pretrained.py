@@ -33,6 +33,10 @@ log = logging.getLogger(__name__)
 PREFIXES = ("backbone.", "neck.")
 """Checkpoint key prefixes of the two image sub-modules, in mmdet's naming."""
 
+PRETRAIN = "pretrain"
+"""The ``image.checkpoint`` value that means "the ``lxl-pretrain`` checkpoint of this image config" (resolved to its
+file by the harness, :func:`lxl.harness.pretrain.resolve_image_checkpoint`; ``docs/pretraining.md``)."""
+
 
 class CheckpointError(DataFormatError):
     """A checkpoint file that cannot be read, or whose weights do not fit the model.
@@ -136,6 +140,27 @@ def read_state_dict(path: str | Path) -> dict[str, Tensor]:
         raise CheckpointError(path, "state_dict", "only str -> tensor entries",
                               f"{len(bad)} other entries, e.g. {bad[:3]}")
     return dict(state)
+
+
+def read_checkpoint_meta(path: str | Path) -> dict:
+    """The ``meta`` dict of an mmdet-format checkpoint (``{}`` for a bare state dict or a file without one).
+
+    ``lxl-pretrain`` files carry their provenance under ``meta["lxl_pretrain"]``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        CheckpointError: not a torch checkpoint readable with ``weights_only=True``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: YOLOX checkpoint file not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # see read_state_dict
+        raise CheckpointError(path, "file", "a torch checkpoint readable with torch.load(weights_only=True)",
+                              f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}") from err
+    meta = ckpt.get("meta") if isinstance(ckpt, Mapping) else None
+    return dict(meta) if isinstance(meta, Mapping) else {}
 
 
 def load_yolox_checkpoint(backbone: nn.Module | None, neck: nn.Module | None, path: str | Path) -> LoadReport:
