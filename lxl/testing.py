@@ -127,12 +127,27 @@ def config_image_size(cfg: DictConfig) -> tuple[int, int]:
     return int(round(w * s)), int(round(h * s))
 
 
+SIZE_SPREAD = 0.08  # make_sample's box sizes: normal around the generator's class means, this coefficient of variation
+
+
+def dataset_calibration(kind: str, image_size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(img_T_cam (3, 4), cam_T_radar (4, 4)): the synthetic generator's calibration of dataset ``kind`` (the real
+    VoD / TJ4DRadSet one) with the intrinsics scaled to ``image_size = (W, H)`` (any size, as ``ResizeImage`` scales
+    them; the generator's own default image size is the one it validates)."""
+    synth = SynthConfig(frames=1, seed=0, format=kind)
+    img_T_cam, cam_T_radar = synth.calibration()
+    (w0, h0), (w, h) = synth.image_size, image_size
+    img_T_cam[0] *= w / w0
+    img_T_cam[1] *= h / h0
+    return img_T_cam, cam_T_radar
+
+
 def make_sample(cfg: DictConfig, rng: np.random.Generator, num_points: int = 300, num_boxes: int = 4,
                 frame_id: str = "00000") -> Sample:
     """One random valid frame for ``cfg`` (features named as ``cfg.dataset.features``)."""
     kind = cfg.dataset.kind
     w, h = config_image_size(cfg)
-    img_T_cam, cam_T_radar = SynthConfig(format=kind, image_size=(w, h)).calibration()
+    img_T_cam, cam_T_radar = dataset_calibration(kind, (w, h))
     x0, y0, z0, x1, y1, z1 = cfg.grid.pcr
     feats = tuple(cfg.dataset.features)
     pts = np.zeros((num_points, len(feats)), np.float32)
@@ -148,7 +163,8 @@ def make_sample(cfg: DictConfig, rng: np.random.Generator, num_points: int = 300
     while len(boxes) < num_boxes:
         name = classes[len(boxes) % len(classes)]  # every class appears once num_boxes >= len(classes)
         model = CLASSES.get(name, BICYCLE)
-        l, wd, ht = np.maximum(rng.normal(model.lwh_mean, model.lwh_std), 0.3)
+        mean = np.asarray(model.lwh_mean)
+        l, wd, ht = np.maximum(rng.normal(mean, SIZE_SPREAD * mean), 0.3)
         x = rng.uniform(x0 + 4.0, min(x1 - 2.0, 45.0))
         y = rng.uniform(-0.4, 0.4) * x
         box = np.array([x, y, ground + ht / 2, l, wd, ht, rng.uniform(-np.pi, np.pi)])
@@ -437,5 +453,6 @@ def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return sorted(found)
 
 
-__all__ = ["HandRig", "check_view_transform", "config_image_size", "hand_rig", "import_cycles", "import_graph",
-           "make_batch", "make_sample", "make_view_transform_input", "plugin_config", "plugin_from_yaml"]
+__all__ = ["HandRig", "check_view_transform", "config_image_size", "dataset_calibration", "hand_rig", "import_cycles",
+           "import_graph", "make_batch", "make_sample", "make_view_transform_input", "plugin_config",
+           "plugin_from_yaml"]

@@ -7,9 +7,15 @@ The radar points are projected onto the image plane and voxelised into the frust
 cell of pixel (u, v) being ``(floor(v h_l / H), floor(u w_l / W))`` (= ``floor(v / s)``, ``floor(u / s)`` on the
 padded input), with per-cell inputs [occupied, log(1 + count), mean of the non-xyz point features]. A few dense
 3-D convs and a sigmoid turn them into an occupancy in image coordinates (B, N, D, h_l, w_l), with a low prior
-(final bias ``logit(0.01) = -4.595``, as CRN). The 4-D radar measures elevation, so the grid is 3-D rather than
-CRN's 2-D (depth x width) map, and since the lift is sampling rather than splatting, the occupancy is resampled
-trilinearly at every voxel centre's (u, v, d), exactly as the depth is, and multiplies the plain sampled image
+(final bias ``logit(0.01) = -4.595``, as CRN). Dense convs spread occupancy into the empty cells (the BN shift and
+the prior alone give every empty cell of the frustum a non-zero occupancy), which the paper blames for CRN's
+result; so, as sparse convs would, the output of every conv block and the occupancy are masked to the occupied
+cells dilated by ``occ_mask_radius`` cells (a ``(2r+1)^3`` cube over depth bins, rows and columns, i.e. Chebyshev
+distance <= r): 0 keeps the occupied cells only (submanifold sparse convs), r > 0 also their neighbours (the active
+set of r regular sparse conv layers), null turns the mask off (the dense spreading). Unlike a sparse conv, the
+BatchNorm statistics are still taken over the whole frustum. The 4-D radar measures elevation, so the grid is 3-D
+rather than CRN's 2-D (depth x width) map, and since the lift is sampling rather than splatting, the occupancy is
+resampled trilinearly at every voxel centre's (u, v, d), exactly as the depth is, and multiplies the plain sampled image
 features: ``voxels = cat(sum_l F_l D_l, (sum_l F_l) O_crn)``, then height compression with 2 C_I channels per
 height bin. The per-frame projection + voxelisation + 3-D convs are the cost the paper calls time-consuming.
 
@@ -30,6 +36,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from lxl.geometry.grid import Grid
@@ -96,31 +103,63 @@ def voxelize_frustum(
     return cells.permute(0, 1, 5, 2, 3, 4)  # (B, N, D, h, w, C) -> (B, N, C, D, h, w)
 
 
-class FrustumOccupancyNet(nn.Module):
-    """Dense 3-D convs on the frustum grid: ``num_layers`` x [Conv3d 3x3x3 + BN + ReLU], Conv3d 1x1x1 -> 1, sigmoid.
-
-    (B', C_in, D, h, w) -> (B', D, h, w) occupancy in (0, 1).
+def occupied_mask(cells: torch.Tensor, radius: int) -> torch.Tensor:
+    """Where a sparse conv net would have outputs: the occupied cells (input channel 0 > 0) dilated by ``radius``.
 
     Args:
-        in_channels: C_in of the cell inputs.
+        cells: (B', C_in, D, h, w) cell inputs (:func:`voxelize_frustum`, cameras flattened into B').
+        radius: r >= 0 cells; a cell is kept if an occupied cell lies within Chebyshev distance r over (depth bin,
+            row, column), i.e. in its ``(2r+1)^3`` cube (cut at the frustum's borders).
+
+    Returns:
+        (B', 1, D, h, w) 0/1 in the cells' dtype.
+    """
+    occupied = (cells[:, :1] > 0).to(cells.dtype)
+    if radius == 0:
+        return occupied
+    return F.max_pool3d(occupied, 2 * radius + 1, stride=1, padding=radius)  # a cube-shaped binary dilation
+
+
+class FrustumOccupancyNet(nn.Module):
+    """3-D convs on the frustum grid: ``num_layers`` x [Conv3d 3x3x3 + BN + ReLU], Conv3d 1x1x1 -> 1, sigmoid, each
+    block's output and the occupancy masked to the occupied cells dilated by ``mask_radius`` (:func:`occupied_mask`;
+    None: dense, no mask).
+
+    (B', C_in, D, h, w) -> (B', D, h, w) occupancy in [0, 1) (exactly 0 outside the mask).
+
+    Args:
+        in_channels: C_in of the cell inputs (channel 0 = occupied).
         width: channels of the hidden convs.
         num_layers: number of 3x3x3 conv blocks.
-        prior: initial occupancy everywhere (the last bias is ``logit(prior)``; CRN's ``bias_init_with_prob(0.01)``).
+        prior: initial occupancy of the kept cells (the last bias is ``logit(prior)``; CRN's
+            ``bias_init_with_prob(0.01)``).
+        mask_radius: r >= 0 (cells kept around the occupied ones), or None for no mask.
     """
 
-    def __init__(self, in_channels: int, width: int, num_layers: int, prior: float) -> None:
+    def __init__(self, in_channels: int, width: int, num_layers: int, prior: float, mask_radius: int | None) -> None:
         super().__init__()
+        if mask_radius is not None and (isinstance(mask_radius, bool) or int(mask_radius) != mask_radius
+                                        or mask_radius < 0):
+            raise ValueError(f"view_transform.occ_mask_radius {mask_radius!r}: expected an integer >= 0 (cells "
+                             "kept around the occupied ones) or null (no mask); conf/view_transform/crn_occupancy.yaml")
+        self.mask_radius = None if mask_radius is None else int(mask_radius)
         layers: list[nn.Module] = []
         c = in_channels
         for _ in range(num_layers):
             layers += [nn.Conv3d(c, width, 3, padding=1, bias=False), nn.BatchNorm3d(width), nn.ReLU(inplace=True)]
             c = width
-        self.convs = nn.Sequential(*layers)
+        self.convs = nn.Sequential(*layers)  # blocks of (conv, BN, ReLU)
         self.out = nn.Conv3d(c, 1, 1)
         nn.init.constant_(self.out.bias, -math.log((1 - prior) / prior))
 
     def forward(self, cells: torch.Tensor) -> torch.Tensor:
-        return self.out(self.convs(cells)).sigmoid()[:, 0]  # (B', 1, D, h, w) -> (B', D, h, w)
+        if self.mask_radius is None:
+            return self.out(self.convs(cells)).sigmoid()[:, 0]  # (B', 1, D, h, w) -> (B', D, h, w)
+        mask = occupied_mask(cells, self.mask_radius)  # (B', 1, D, h, w)
+        x = cells
+        for i in range(0, len(self.convs), 3):
+            x = self.convs[i + 2](self.convs[i + 1](self.convs[i](x))) * mask  # block, then back to the kept cells
+        return (self.out(x).sigmoid() * mask)[:, 0]  # (B', 1, D, h, w) -> (B', D, h, w)
 
 
 @VIEW_TRANSFORMS.register("crn_occupancy")
@@ -135,6 +174,8 @@ class CRNOccupancy(ViewTransform):
         occ_channels: width of the 3-D convs.
         occ_layers: number of 3x3x3 conv blocks.
         occ_prior: initial occupancy (final bias ``logit(occ_prior)``).
+        occ_mask_radius: the 3-D convs' outputs are kept on the occupied frustum cells dilated by this many cells
+            (0: occupied cells only, as submanifold sparse convs), zero elsewhere; None: no mask (dense spreading).
         point_features: names of the radar point columns (x, y, z first); sets the cell input width.
         impl: ``"fast"`` (cached look-up table + one ``embedding_bag``; the occupancy is sampled from the same
             trilinear taps as the depth) or ``"literal"`` (``grid_sample``); same numbers.
@@ -147,8 +188,8 @@ class CRNOccupancy(ViewTransform):
     paper = "Sampling / 3D Occupancy Grids (CRN) (Sec. IV-D)"
 
     def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int, frustum_level: int,
-                 occ_channels: int, occ_layers: int, occ_prior: float, point_features, impl: str,
-                 cache_size: int) -> None:
+                 occ_channels: int, occ_layers: int, occ_prior: float, occ_mask_radius: int | None, point_features,
+                 impl: str, cache_size: int) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
         if not 0 <= int(frustum_level) < self.num_levels:
             raise ValueError(f"view_transform.frustum_level {frustum_level}: expected an index into the "
@@ -161,7 +202,7 @@ class CRNOccupancy(ViewTransform):
                                    occupancy_level=self.frustum_level)
         self.impl = self.lifter.impl
         self.occupancy_net = FrustumOccupancyNet(frustum_cell_channels(len(self.point_features)), int(occ_channels),
-                                                 int(occ_layers), float(occ_prior))
+                                                 int(occ_layers), float(occ_prior), occ_mask_radius)
         self.compress = HeightCompression(2 * in_channels, grid.nz, out_channels, num_convs)
 
     def voxelize(self, inp: ViewTransformInput) -> torch.Tensor:

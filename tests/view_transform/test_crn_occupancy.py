@@ -1,5 +1,7 @@
 """Oracles for ``crn_occupancy``: a hand-placed point's frustum cell, the voxelisation against a naive loop, an
-occupancy of ones against ``lxl_occupancy``, gradients into the 3-D convs, the contract and one training step."""
+occupancy of ones against ``lxl_occupancy``, gradients into the 3-D convs, the contract and one training step; the
+sparse-conv mask (zero outside the dilated occupied cells, against a naive loop; no spreading between the blocks;
+fast == literal with it)."""
 
 import math
 
@@ -9,7 +11,7 @@ import torch
 from lxl.api import build_model, compose
 from lxl.testing import check_view_transform, hand_rig, make_batch, make_view_transform_input, plugin_from_yaml
 from lxl.view_transform import VIEW_TRANSFORMS, ViewTransformInput
-from lxl.view_transform.crn_occupancy import CRNOccupancy, voxelize_frustum
+from lxl.view_transform.crn_occupancy import CRNOccupancy, FrustumOccupancyNet, occupied_mask, voxelize_frustum
 from lxl.view_transform.lift import project_voxels
 
 # The hand calibration (lxl.testing.HandRig): camera 1 m above the radar looking along +x
@@ -165,3 +167,93 @@ def test_model_trains_a_step():
     losses["loss"].backward()
     w = model.camera.view_transform.occupancy_net.out.weight.grad
     assert w is not None and torch.isfinite(w).all() and float(w.abs().sum()) > 0
+
+
+def _random_cells(seed=0, b=2, c=4, shape=(12, 6, 10), occupied=8):
+    """(B, C, D, h, w) cell inputs with ``occupied`` occupied cells per frame (channel 0 = 1 there, features random)."""
+    g = torch.Generator().manual_seed(seed)
+    cells = torch.zeros(b, c, *shape, dtype=torch.float64)
+    for i in range(b):
+        flat = torch.randperm(math.prod(shape), generator=g)[:occupied]
+        k, r, q = flat // (shape[1] * shape[2]), flat // shape[2] % shape[1], flat % shape[2]
+        cells[i, 0, k, r, q] = 1
+        cells[i, 1:, k, r, q] = torch.randn(c - 1, occupied, generator=g, dtype=torch.float64)
+    return cells
+
+
+def _dilated_by_hand(cells, radius):
+    """The literal rule: a cell is kept iff an occupied cell lies within Chebyshev distance ``radius``."""
+    b, _, d, h, w = cells.shape
+    keep = torch.zeros(b, d, h, w, dtype=torch.bool)
+    for i in range(b):
+        occ = cells[i, 0].nonzero().tolist()
+        for k in range(d):
+            for r in range(h):
+                for q in range(w):
+                    keep[i, k, r, q] = any(max(abs(k - a), abs(r - e), abs(q - f)) <= radius for a, e, f in occ)
+    return keep
+
+
+@pytest.mark.parametrize("radius", [0, 1, 2])
+def test_the_occupancy_is_zero_outside_the_dilated_occupied_cells(radius):
+    cells = _random_cells()
+    torch.manual_seed(0)
+    net = FrustumOccupancyNet(4, 8, 3, 0.01, mask_radius=radius).double()
+    keep = _dilated_by_hand(cells, radius)
+    torch.testing.assert_close(occupied_mask(cells, radius)[:, 0], keep.double())
+    for mode in (net.train, net.eval):
+        mode()
+        with torch.no_grad():
+            occ = net(cells)  # (B, D, h, w)
+        assert float(occ[~keep].abs().max()) == 0
+        assert bool((occ[keep] > 0).all()) and 0 < int(keep.sum()) < keep.numel()
+
+
+def test_without_a_mask_the_dense_convs_spread_into_every_empty_cell():
+    cells = _random_cells()
+    torch.manual_seed(0)
+    net = FrustumOccupancyNet(4, 8, 3, 0.01, mask_radius=None).double().eval()
+    occ = net(cells)
+    torch.testing.assert_close(occ, net.out(net.convs(cells)).sigmoid()[:, 0])  # the unmasked formula
+    assert bool((occ[~_dilated_by_hand(cells, 3)] > 0).all())  # beyond the 3 blocks' reach too (BN shift, prior)
+
+
+@pytest.mark.parametrize("radius, sees_only_itself", [(0, True), (None, False)])
+def test_an_isolated_occupied_cell_sees_only_itself_as_with_submanifold_sparse_convs(radius, sees_only_itself):
+    """Masking every block's output (not only the last) keeps the empty neighbours at zero between the convs: the
+    occupancy of a cell with no occupied neighbour equals that of the same cell alone in a 1x1x1 frustum."""
+    cells = torch.zeros(1, 4, 7, 7, 7, dtype=torch.float64)
+    cells[0, :, 3, 3, 3] = torch.tensor([1.0, 0.7, -1.2, 0.4], dtype=torch.float64)
+    torch.manual_seed(0)
+    net = FrustumOccupancyNet(4, 8, 3, 0.01, mask_radius=radius).double()
+    for m in net.modules():  # a BN state that shifts the empty cells
+        if isinstance(m, torch.nn.BatchNorm3d):
+            m.running_mean.uniform_(-1, 1)
+            m.bias.data.uniform_(0.5, 1)
+    net.eval()
+    alone = net(cells[:, :, 3:4, 3:4, 3:4])[0, 0, 0, 0]
+    assert bool(torch.isclose(net(cells)[0, 3, 3, 3], alone)) == sees_only_itself
+
+
+@pytest.mark.parametrize("radius", [0, 2, None])
+def test_fast_and_literal_agree_with_every_mask(radius):
+    cfg = compose(["experiment=smoke", "view_transform=crn_occupancy"])
+    inp, grid = make_view_transform_input(cfg, in_channels=4, dtype=torch.float64)
+    torch.manual_seed(0)
+    fast, literal = (plugin_from_yaml("crn_occupancy", grid, 4, (8, 16, 32), cfg, out_channels=6, impl=i,
+                                      occ_mask_radius=radius).double().eval() for i in ("fast", "literal"))
+    literal.load_state_dict(fast.state_dict())
+    with torch.no_grad():
+        occ = fast.predict_occupancy(fast.voxelize(inp))
+        got, want = fast(inp), literal(inp)
+    assert bool((occ == 0).any()) == (radius is not None)  # the mask empties cells (none are empty without it)
+    assert float(got.voxels[:, 4:].abs().sum()) > 0  # the occupancy branch is not empty
+    torch.testing.assert_close(got.bev, want.bev, rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(got.voxels, want.voxels, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "1"])
+def test_a_bad_mask_radius_is_named(bad):
+    with pytest.raises(ValueError, match=r"view_transform.occ_mask_radius .*expected an integer >= 0 .* or null"):
+        plugin_from_yaml("crn_occupancy", GRID, 6, (8, 16), out_channels=8, point_features=FEATURES,
+                         occ_mask_radius=bad)

@@ -62,12 +62,15 @@ def _leaves(inp: ViewTransformInput, dtype=torch.float32) -> ViewTransformInput:
 
 
 def _run(vt, inp: ViewTransformInput, grad_seed: int = 1):
-    """Forward (eval mode: BN of crn's occupancy net uses running stats) and backward of a fixed random gradient."""
+    """Forward (eval mode: BN of crn's occupancy net uses running stats) and backward of a fixed random gradient of
+    the lifted voxels (what the implementations compute; the BEV is compared forward). Not a gradient of the BEV:
+    through the height compression's ReLUs a pre-activation within rounding of 0 (e.g. where crn's masked occupancy
+    is a trilinear tail of ~1e-9) takes another side in each implementation, which changes that gradient by O(1)."""
     vt.eval()
     out = vt(inp)
     g = torch.Generator().manual_seed(grad_seed)
-    gb = torch.randn(out.bev.shape, generator=g, dtype=torch.float64).to(out.bev.dtype)
-    loss = (out.bev * gb).sum() + sum(out.aux_losses.values(), torch.zeros((), dtype=out.bev.dtype))
+    gv = torch.randn(out.voxels.shape, generator=g, dtype=torch.float64).to(out.voxels.dtype)
+    loss = (out.voxels * gv).sum() + sum(out.aux_losses.values(), torch.zeros((), dtype=out.bev.dtype))
     loss.backward()
     grads = [f.grad for f in inp.image_feats] + [d.grad for d in inp.depth] + [inp.radar_occupancy.grad]
     return out, grads
