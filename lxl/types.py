@@ -29,6 +29,15 @@ class Sample:
         boxes: (K, 7) float64 radar-frame boxes ``(x, y, z_centre, l, w, h, yaw)``.
         names: (K,) the label's class names, all of them (no filtering).
         tags: free-form per-frame tags (e.g. ``{"lighting": "dark"}``) from an optional tag file.
+        depth_map: (H', W') float32 metres, 0 = no depth (sky, or beyond 255.99 m), or None (not asked for:
+            the reader's ``depth_maps=True`` / ``dataset.depth_maps``; only synthetic datasets have them). The
+            renderer's true depth (z in the camera that took the image, which differs from the calibration's by the
+            frame's unrecorded pitch / roll jitter) of what the on-disk image shows, at its size divided by an
+            integer ``f`` (the generator's ``depth_downsample``): ``H = f * H'`` and ``W = f * W'`` for the ``(W, H)``
+            of ``image_size``, and ``depth_map[i, j]`` is the depth along the ray through image pixel
+            ``(u, v) = (f * j + (f - 1) / 2, f * i + (f - 1) / 2)`` (pixel-centre coordinates: pixel (0, 0)'s centre
+            is at (0, 0)), i.e. at the centre of the f x f block it stands for; ``f = image_size[0] //
+            depth_map.shape[1]``. Raw as on disk: no transform (resize, flip) has been applied to it.
     """
 
     frame_id: str
@@ -42,6 +51,7 @@ class Sample:
     boxes: np.ndarray
     names: tuple[str, ...]
     tags: Mapping[str, str] = field(default_factory=dict)
+    depth_map: np.ndarray | None = None
 
     def replace(self, **changes) -> Sample:
         """A copy with some fields changed (samples are immutable)."""
@@ -76,6 +86,14 @@ class Batch:
             ``class_names`` (-1 = padding); ``gt_mask`` (B, K) bool.
         class_names: the detected classes, in label-index order.
         tags: (B,) per-frame tags.
+        depth_maps: (B, N, H', W') float32 true depth in metres (0 = none), zero-padded at the bottom and right, or
+            None (the dataset's depth maps were not loaded). Each frame's map covers its image (``image_sizes``):
+            depth pixel (i, j) of a (W'_b, H'_b) map is the depth at the centre of image block
+            ``[j W / W'_b, (j + 1) W / W'_b) x [i H / H'_b, (i + 1) H / H'_b)`` (:attr:`Sample.depth_map`, whatever
+            the image's size); ``depth_map_sizes`` (B, 2) int64 ``(W'_b, H'_b)`` before padding, or None.
+        neck_feats: per image level (B, N, C_neck, h_l, w_l) float32 outputs of the frozen image backbone + neck,
+            read from the feature cache (``lxl.harness.feature_cache``), or None: the model then computes them from
+            ``images``.
     """
 
     frame_ids: tuple[str, ...]
@@ -91,6 +109,9 @@ class Batch:
     gt_mask: torch.Tensor
     class_names: tuple[str, ...]
     tags: tuple[Mapping[str, str], ...] = ()
+    depth_maps: torch.Tensor | None = None
+    depth_map_sizes: torch.Tensor | None = None
+    neck_feats: tuple[torch.Tensor, ...] | None = None
 
     @property
     def batch_size(self) -> int:
@@ -112,6 +133,8 @@ class Batch:
             v = getattr(self, f.name)
             if isinstance(v, torch.Tensor):
                 changes[f.name] = v.to(device, non_blocking=non_blocking)
+            elif isinstance(v, tuple) and v and all(isinstance(t, torch.Tensor) for t in v):
+                changes[f.name] = tuple(t.to(device, non_blocking=non_blocking) for t in v)
         return dataclasses.replace(self, **changes)
 
     def boxes_of(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -1,7 +1,9 @@
 # Synthetic data in the TJ4DRadSet layout (Car, Pedestrian, Cyclist, Truck up to 70 m): conf/dataset/tj4d.yaml plus
-# what is synthetic (the generator writes a val split, the real dataset evaluates on test).
+# what is synthetic (the generator writes a val split, the real dataset evaluates on test). The world's knobs are in
+# dataset/base/synth.yaml.
 defaults:
   - tj4d
+  - base/synth
   - _self_
 
 synth:

@@ -296,6 +296,34 @@ def read_points(path: Path, spec: DatasetSpec) -> np.ndarray:
     return pts
 
 
+DEPTH_FOLDER = "depth_2"  # dense depth maps beside image_2 (the synthetic datasets'; real ones have none)
+DEPTH_SCALE = 256.0  # KITTI depth-completion PNGs: uint16 = metres * 256, 0 = no depth
+
+
+def read_depth_map(path: Path, image_size: tuple[int, int]) -> np.ndarray:
+    """A dense depth map: (H / f, W / f) float32 metres (0 = none) from a KITTI depth-completion PNG (uint16,
+    metres x 256) for an image of ``image_size`` (W, H); see :attr:`lxl.types.Sample.depth_map`.
+
+    Raises:
+        DataFormatError: not a readable file, a truncated or corrupt PNG, not a one-channel 16-bit PNG, or a size
+            that is not the image size divided by one integer.
+    """
+    expected = "a uint16 PNG depth map (metres x 256) at the image size divided by an integer"
+    data = _read_bytes(path, "depth map", f"an existing {DEPTH_FOLDER} PNG (lxl-data synth writes one per frame)")
+    problem = _png_problem(data) if data[:8] == _PNG_SIGNATURE else "not a PNG file"
+    if problem is not None:
+        raise DataFormatError(path, "depth map", expected, problem)
+    d = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if d is None or d.ndim != 2 or d.dtype != np.uint16:
+        got = "undecodable data" if d is None else f"a {d.dtype} image of shape {d.shape}"
+        raise DataFormatError(path, "depth map", expected, got)
+    w, h = image_size
+    f = w // d.shape[1] if d.shape[1] else 0
+    if f < 1 or d.shape[1] * f != w or d.shape[0] * f != h:
+        raise DataFormatError(path, "depth map", f"{expected} (image {w}x{h})", f"{d.shape[1]}x{d.shape[0]}")
+    return d.astype(np.float32) / np.float32(DEPTH_SCALE)
+
+
 def read_tags(path: Path) -> dict[str, str]:
     """Optional per-frame tags: a JSON object of string -> string; ``{}`` when the file is absent.
 
@@ -358,6 +386,7 @@ class KittiLayoutDataset(Sequence["Sample"]):
         radar: str | None = None,
         images: bool = True,
         image_size: tuple[int, int] | None = None,
+        depth_maps: bool = False,
     ) -> None:
         self.root = self._resolve_root(Path(root))
         if not self.root.is_dir():
@@ -373,6 +402,12 @@ class KittiLayoutDataset(Sequence["Sample"]):
         self.images = images
         self.fallback_image_size = tuple(image_size) if image_size else self.spec.default_image_size
         self.frame_ids = read_split(self.split_file, self.spec.id_digits)
+        self.depth_maps = depth_maps
+        if depth_maps and not self.depth_dir.is_dir():
+            raise DataFormatError(
+                self.depth_dir, "depth maps", f"an existing {DEPTH_FOLDER} folder of dense depth maps (only synthetic "
+                "datasets have one: lxl-data synth writes it; set dataset.depth_maps=false for real data)",
+                "missing" if not _exists_or_link(self.depth_dir) else "not a folder")
 
     # --- layout (overridden) -------------------------------------------------------------------------
     @classmethod
@@ -403,6 +438,14 @@ class KittiLayoutDataset(Sequence["Sample"]):
     @abstractmethod
     def tags_path(self, fid: str) -> Path:
         """Where frame ``fid``'s file lives."""
+
+    @property
+    def depth_dir(self) -> Path:
+        """The dense depth maps' folder, beside ``image_2``."""
+        return self.image_path("0").parent.parent / DEPTH_FOLDER
+
+    def depth_path(self, fid: str) -> Path:
+        return self.depth_dir / f"{fid}.png"
 
     # --- reading ------------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -475,6 +518,7 @@ class KittiLayoutDataset(Sequence["Sample"]):
             boxes=boxes,
             names=labels.names,
             tags=read_tags(self.tags_path(fid)),
+            depth_map=read_depth_map(self.depth_path(fid), size) if self.depth_maps else None,
         )
 
 
@@ -562,6 +606,7 @@ def open_dataset(
     radar: str | None = None,
     images: bool = True,
     image_size: tuple[int, int] | None = None,
+    depth_maps: bool = False,
 ) -> KittiLayoutDataset:
     """Open one split of a dataset in its real on-disk layout.
 
@@ -572,6 +617,8 @@ def open_dataset(
         radar: VoD ``radar`` | ``radar_3frames`` | ``radar_5frames`` (default); TJ4D has one variant.
         images: False is the explicit radar-only mode; otherwise a missing image is an error.
         image_size: (W, H) assumed in radar-only mode when no image file exists.
+        depth_maps: also read each frame's dense depth map (``Sample.depth_map``) from ``depth_2/`` beside
+            ``image_2/`` (synthetic datasets only); a missing folder is a :class:`DataFormatError` at once.
 
     Returns:
         A sequence of raw :class:`~lxl.types.Sample` in split-file order.
@@ -580,4 +627,4 @@ def open_dataset(
         cls = READERS[dataset]
     except KeyError:
         raise ValueError(f"unknown dataset {dataset!r}; expected one of {sorted(READERS)}") from None
-    return cls(root, split=split, radar=radar, images=images, image_size=image_size)
+    return cls(root, split=split, radar=radar, images=images, image_size=image_size, depth_maps=depth_maps)

@@ -40,11 +40,34 @@ class GridConfig:
 
 @dataclass
 class SynthConfig:
-    """``dataset.synth``: what ``lxl-data synth`` generates for a synthetic dataset."""
+    """``dataset.synth``: what ``lxl-data synth`` generates for a synthetic dataset (``frames``, ``seed``,
+    ``image_size`` in ``conf/dataset/<kind>_synth.yaml``, the world's knobs in ``conf/dataset/base/synth.yaml``, where
+    each is explained; :class:`lxl.data.synthetic.SynthConfig` takes the same keys)."""
 
     frames: int = MISSING
     seed: int = MISSING
     image_size: list[int] = MISSING
+    val_fraction: float = MISSING
+    jpeg_quality: int = MISSING
+    depth_downsample: int = MISSING
+    sequence_frames: int = MISSING
+    frame_interval: float = MISSING
+    pitch_jitter: float = MISSING
+    roll_jitter: float = MISSING
+    road_grade: float = MISSING
+    grade_break: list[float] = MISSING
+    size_spread: float = MISSING
+    class_lateral_positions: bool = MISSING
+    rcs_separation: float = MISSING
+    rcs_object_sd: float = MISSING
+    moving_clutter_clusters: float = MISSING
+    moving_clutter_points: float = MISSING
+    moving_clutter_speed: float = MISSING
+    signs: float = MISSING
+    canopies: float = MISSING
+    bridge_prob: float = MISSING
+    human_depictions: float = MISSING
+    human_depiction_radar: float = MISSING
 
 
 @dataclass
@@ -64,6 +87,7 @@ class DatasetConfig:
     train_split: str = MISSING
     val_split: str = MISSING
     images: bool = MISSING
+    depth_maps: bool = MISSING  # read the dense depth maps (synthetic data only: real datasets have none)
 
 
 @dataclass

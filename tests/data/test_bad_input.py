@@ -178,10 +178,33 @@ def test_tj4d_wrong_width_is_caught_by_the_range_column(synth_tj4d, tmp_path):
 
 
 def test_check_prints_a_summary(synth_vod, capsys):
-    assert lxl_data(["check", "--root", str(synth_vod), "--dataset", "vod", "--split", "val", "--quiet"]) == 0
+    # the val split is the fixture's second clip (2 frames)
+    assert lxl_data(["check", "--root", str(synth_vod), "--dataset", "vod", "--split", "val", "--quiet",
+                     "--depth-maps"]) == 0
     out = capsys.readouterr().out
-    assert "frames    3" in out and "points    per frame" in out and "484x304 (3 frames)" in out
-    assert "Car" in out and out.strip().endswith("ok")
+    assert "frames    2" in out and "points    per frame" in out and "484x304 (2 frames)" in out
+    assert "sequences 1 (frame tag 'sequence')" in out and "depth     121x76 (2 frames)" in out
+    assert "boxes     " in out and out.strip().endswith("ok")
+
+
+def test_check_without_depth_maps_where_asked_for_them_is_one_line(real_vod, capsys):
+    code = lxl_data(["check", "--root", str(real_vod), "--dataset", "vod", "--radar", "radar", "--quiet",
+                     "--depth-maps"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert err.startswith(f"lxl-data check: error: {real_vod}/lidar/training/depth_2: depth maps: expected an "
+                          "existing depth_2 folder") and err.endswith("got missing")
+
+
+def test_a_bad_synth_knob_is_one_line(tmp_path, capsys):
+    assert lxl_data(["synth", "--out", str(tmp_path / "x"), "--frames", "1", "--set", "pitch_jiter=0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "pitch_jiter" in err and err.startswith("lxl-data synth: error: --set")
+    assert lxl_data(["synth", "--out", str(tmp_path / "x"), "--frames", "1", "--image-size", "66x48"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("lxl-data synth: error: synth.image_size: expected a multiple of depth_downsample = 4 in W and "
+                   "H, got (66, 48)")
+    assert not (tmp_path / "x").exists()
 
 
 # --- a path that is not a readable file ----------------------------------------------------------------------

@@ -1,5 +1,6 @@
 """Both readers on the real samples and on generated datasets."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -9,17 +10,22 @@ from lxl.errors import DataFormatError
 from lxl.geometry import points_in_boxes, project_to_image, radar_to_camera_boxes
 
 
-def _points_in_label_boxes(sample, labels, min_points=3, margin=15.0):
-    """Fraction of the radar points inside each 3-D box (slightly enlarged) that project into its 2-D box."""
+def _points_in_label_boxes(sample, labels, min_points=3, margin=15.0, in_image=False):
+    """Fraction of the radar points inside each 3-D box (slightly enlarged) that project into its 2-D box
+    (``in_image``: of those that project into the image, to which a VoD 2-D box is clipped)."""
     fractions = []
     grown = sample.boxes.copy()
     grown[:, 3:6] += 0.4
     inside = points_in_boxes(sample.points[:, :3], grown)
+    w, h = sample.image_size
     for k in range(len(sample.boxes)):
         p = sample.points[inside[:, k], :3]
-        if len(p) < min_points:
-            continue
         uv, d = project_to_image(p, sample.img_T_cam, sample.cam_T_radar)
+        if in_image:
+            seen = (d > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= w) & (uv[:, 1] >= 0) & (uv[:, 1] <= h)
+            uv, d = uv[seen], d[seen]
+        if len(d) < min_points:
+            continue
         x1, y1, x2, y2 = labels.bbox[k]
         ok = (d > 0) & (uv[:, 0] > x1 - margin) & (uv[:, 0] < x2 + margin) & (uv[:, 1] > y1 - margin) & (
             uv[:, 1] < y2 + margin)
@@ -118,10 +124,12 @@ def test_synthetic_vod_objects_are_seen_by_both_sensors(synth_vod):
     for s in ds:
         labels = parse_label_file(synth_vod / "lidar" / "training" / "label_2" / f"{s.frame_id}.txt")
         assert len(labels.names[0]) and labels.score is not None  # 16 columns, like the real files
-        fr.append(_points_in_label_boxes(s, labels, margin=4.0))
+        # objects persist while the ego approaches them: near ones are often cut by the image border, where
+        # their 2-D box is clipped, so only the points the camera sees are compared
+        fr.append(_points_in_label_boxes(s, labels, margin=4.0, in_image=True))
         classes |= set(s.names)
     fr = np.concatenate(fr)
-    assert np.median(fr) == 1.0 and fr.mean() > 0.9
+    assert len(fr) >= 20 and np.median(fr) == 1.0 and fr.mean() > 0.9
     assert {"Car", "Pedestrian", "Cyclist"} <= classes
 
 
@@ -144,8 +152,50 @@ def test_radar_only_mode_reads_the_image_size_from_the_header(synth_vod):
 
 
 def test_samples_come_in_split_file_order(synth_vod):
-    ds = open_dataset(synth_vod, "vod", split="val")
-    assert [s.frame_id for s in ds] == ds.frame_ids == ["00009", "00010", "00011"]
+    ds = open_dataset(synth_vod, "vod", split="val")  # the second clip (frames 10-11) of the 12-frame fixture
+    assert [s.frame_id for s in ds] == ds.frame_ids == ["00010", "00011"]
+
+
+@pytest.mark.parametrize("fixture,kind", [("synth_vod", "vod"), ("synth_tj4d", "tj4d")])
+def test_depth_maps_load_only_when_asked_at_the_image_size_over_an_integer(fixture, kind, request):
+    root = request.getfixturevalue(fixture)
+    assert open_dataset(root, kind, split="val")[0].depth_map is None
+    s = open_dataset(root, kind, split="val", depth_maps=True)[0]
+    w, h = s.image_size
+    f = w // s.depth_map.shape[1]
+    assert s.depth_map.dtype == np.float32 and f == 4 and s.depth_map.shape == (h // f, w // f)
+    raw = cv2.imread(str(root / ("lidar/training" if kind == "vod" else "training") / "depth_2"
+                         / f"{s.frame_id}.png"), cv2.IMREAD_UNCHANGED)
+    assert raw.dtype == np.uint16
+    np.testing.assert_array_equal(s.depth_map, raw.astype(np.float32) / 256)  # KITTI: metres x 256, 0 = none
+    assert (s.depth_map == 0).any() and 1.0 < s.depth_map[s.depth_map > 0].min() < s.depth_map.max() < 256
+    # radar-only reading keeps them (the size comes from the image header)
+    assert open_dataset(root, kind, split="val", images=False, depth_maps=True)[0].depth_map.shape == (h // f, w // f)
+
+
+def test_depth_maps_asked_of_a_real_dataset_are_one_clear_error(real_vod, real_tj4d):
+    with pytest.raises(DataFormatError, match=rf"^{real_vod}/lidar/training/depth_2: depth maps: expected an "
+                       r"existing depth_2 folder .*, got missing$"):
+        open_dataset(real_vod, "vod", radar="radar", depth_maps=True)
+    with pytest.raises(DataFormatError, match=r"TJ4DRadSet_4DRadar/training/depth_2: depth maps: expected"):
+        open_dataset(real_tj4d, "tj4d", images=False, depth_maps=True)
+
+
+@pytest.mark.parametrize(("write", "got"), [
+    (lambda p: p.write_bytes(p.read_bytes()[:-20]), r"a truncated PNG"),
+    (lambda p: cv2.imwrite(str(p), np.zeros((10, 10), np.uint16)), r"got 10x10$"),
+    (lambda p: cv2.imwrite(str(p), np.zeros((76, 121, 3), np.uint8)), r"got a uint8 image of shape \(76, 121, 3\)$"),
+    (lambda p: p.unlink(), r"expected an existing depth_2 PNG .*, got missing$"),
+])
+def test_a_bad_depth_map_names_its_file(synth_vod, tmp_path, write, got):
+    import shutil
+
+    root = tmp_path / "vod"
+    shutil.copytree(synth_vod, root, symlinks=True)
+    path = root / "lidar/training/depth_2/00010.png"
+    write(path)
+    with pytest.raises(DataFormatError, match=rf"^{path}: depth map: .*{got}"):
+        open_dataset(root, "vod", split="val", depth_maps=True).load("00010")
 
 
 def test_the_readers_import_without_torch():

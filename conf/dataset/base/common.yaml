@@ -6,3 +6,4 @@ image_mean: [147.666, 135.721, 106.998]
 image_std: [71.947, 71.020, 66.431]
 train_split: train
 images: true
+depth_maps: false                         # Sample.depth_map from depth_2/ (synthetic datasets only; real ones have none)
