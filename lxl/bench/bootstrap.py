@@ -1,8 +1,9 @@
 """Benchmark of ``lxl-report``'s statistics: the paired cluster bootstrap of a whole ablation table.
 
-What is timed (:func:`bench_bootstrap`) is the report's own code path, :func:`lxl.report.stats.bootstrap_table`:
-the per-frame matching of every run (:func:`lxl.eval.bootstrap.match_tables`) and the bootstrap of every
-difference (row - reference, both regions), on synthetic label sets shaped like a trained model's output
+What is timed (:func:`bench_bootstrap`) is the report's own code path once its runs are selected: reading every
+run's prediction files, the ground truth and the sequence tags and matching them per frame
+(:func:`lxl.report.predictions.load_evidence`), then the bootstrap of every difference (row - reference, both
+regions; :func:`lxl.report.stats.bootstrap_table`), on synthetic label sets shaped like a trained model's output
 (:func:`synthetic_run`): KITTI ground truth in the camera frame and, per frame and class, jittered detections of
 most objects plus low-scoring false positives, as the detector's top-K after NMS writes them. The table is
 ``rows x seeds`` runs on the same frames; rows differ in detection quality, seeds in their random draws.
@@ -12,8 +13,11 @@ Imports no torch: the report's path does not need it.
 
 from __future__ import annotations
 
+import json
 import statistics
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -25,6 +29,7 @@ _DIMS = {"Car": (1.55, 1.8, 4.2), "Pedestrian": (1.75, 0.6, 0.7), "Cyclist": (1.
 _CLASSES = {"vod": ("Car", "Pedestrian", "Cyclist"), "tj4d": ("Car", "Pedestrian", "Cyclist", "Truck")}
 _FOCAL = 1000.0  # pixels: image box height = focal * h / z
 _MAX_Z = {"vod": 50.0, "tj4d": 80.0}
+BOOTSTRAP_UNITS = ("sequence", "frame")  # what is resampled: whole sequences (the report's case), or frames
 
 
 def _labels(names, loc, hwl, ry, occluded, score=None) -> KittiLabels:
@@ -128,31 +133,77 @@ def synthetic_table(rows: int, seeds: int, frames: int, protocol: str = "vod", s
     return gt, seq, runs
 
 
+def write_table(folder: Path, gt: dict[str, KittiLabels], sequences: dict[str, str],
+                runs: dict[tuple[str, int], dict[str, KittiLabels]], protocol: str = "vod") -> tuple[Path, dict]:
+    """The table on disk as ``lxl-sweep`` leaves it: a dataset in the real layout (split file ``val``, labels,
+    ``sequence`` tags) and one run folder per run with its ``predictions/``. Returns ``(dataset root,
+    {(row, seed): run folder})``."""
+    from lxl.data.kitti import format_label_line
+
+    def write(d: Path, labels: dict[str, KittiLabels]) -> None:
+        d.mkdir(parents=True, exist_ok=True)
+        for fid, lab in labels.items():
+            lines = [format_label_line(lab.names[i], lab.truncated[i], lab.occluded[i], lab.alpha[i], lab.bbox[i],
+                                       lab.dims_hwl[i], lab.location[i], lab.rotation_y[i],
+                                       None if lab.score is None else lab.score[i]) for i in range(len(lab))]
+            (d / f"{fid}.txt").write_text("".join(line + "\n" for line in lines))
+
+    root = folder / "dataset"
+    base = root / "lidar" if protocol == "vod" else root
+    write(base / "training" / "label_2", gt)
+    (base / "training" / "tags").mkdir(parents=True)
+    for fid, s in sequences.items():
+        (base / "training" / "tags" / f"{fid}.json").write_text(json.dumps({"sequence": s}))
+    (base / "ImageSets").mkdir(parents=True)
+    (base / "ImageSets" / "val.txt").write_text("".join(f"{f}\n" for f in gt))
+    dirs = {}
+    for (row, seed), pred in runs.items():
+        dirs[(row, seed)] = folder / "runs" / f"{row}-s{seed}"
+        write(dirs[(row, seed)] / "predictions", pred)
+    return root, dirs
+
+
 def bench_bootstrap(rows: int = 8, seeds: int = 3, frames: int = 300, resamples: int = 1000, repeats: int = 3,
                     protocol: str = "vod", unit: str = "sequence") -> dict:
-    """Seconds of the report's bootstrap of a ``rows x seeds`` table (median of ``repeats``; each repeat from
-    the prediction sets in memory: per-frame matching of every run, then every row's difference to two
-    references in the protocol's two report regions)."""
-    from lxl.eval.metric_names import PROTOCOL_REGIONS, map_key
-    from lxl.report.stats import bootstrap_table
+    """Seconds of ``lxl-report``'s paired differences for a ``rows x seeds`` table (median of ``repeats``).
 
+    Each repeat does what the report does once its runs are selected (:func:`lxl.report.cli.paired_differences`):
+    read every run's prediction files and the ground truth and tags (:func:`lxl.report.predictions.load_evidence`,
+    the per-frame matching included), then bootstrap every row's difference to two references in the protocol's
+    two report regions (:func:`lxl.report.stats.bootstrap_table`). ``unit="frame"``: the frames have no sequence
+    tag, so frames are resampled (the most clusters, the slowest case).
+    """
+    from lxl.eval.metric_names import PROTOCOL_REGIONS, map_key
+    from lxl.report.predictions import load_evidence
+    from lxl.report.stats import bootstrap_table
+    from lxl.report.tables import RunRecord
+
+    if unit not in BOOTSTRAP_UNITS:
+        raise ValueError(f"unit: expected one of {BOOTSTRAP_UNITS}, got {unit!r}")
     gt, seq, runs = synthetic_table(rows, seeds, frames, protocol)
-    regions = [r for r in PROTOCOL_REGIONS[protocol]][:2]
+    regions = list(PROTOCOL_REGIONS[protocol])[:2]
+    metrics = [f"{r}/{map_key('3d')}" for r in regions]
     row_names = sorted({r for r, _ in runs})
-    refs = row_names[:2]
-    pairs = [(row, ref) for ref in refs for row in row_names if row != ref]
-    metrics = [(r, map_key("3d")) for r in regions]
-    times, result = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        result = bootstrap_table(gt, runs, pairs, metrics, protocol=protocol,
-                                 sequences=seq if unit == "sequence" else None, resamples=resamples, seed=0)
-        times.append(time.perf_counter() - t0)
-    n_dets = sum(len(p) for p in runs[next(iter(runs))].values())
-    n_gt = sum(len(g) for g in gt.values())
+    pairs = [(row, ref) for ref in row_names[:2] for row in row_names if row != ref]
+    times, result, load_s = [], None, []
+    with tempfile.TemporaryDirectory() as tmp:
+        root, dirs = write_table(Path(tmp), gt, seq if unit == "sequence" else {}, runs, protocol)
+        params = {"dataset.kind": protocol, "dataset.root": str(root), "dataset.val_split": "val"}
+        records = [RunRecord(f"{row}-{seed}", row, seed, {}, None, params, {"run_dir": str(d)})
+                   for (row, seed), d in dirs.items()]
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            ev = load_evidence(records, metrics)
+            t1 = time.perf_counter()
+            result = bootstrap_table(ev.gt, {}, pairs, metrics, protocol, sequences=ev.sequences,
+                                     resamples=resamples, seed=0, tables=ev.tables)
+            times.append(time.perf_counter() - t0)
+            load_s.append(t1 - t0)
     return {"seconds_median": statistics.median(times), "seconds_min": min(times), "seconds_max": max(times),
             "repeats": repeats, "rows": rows, "seeds": seeds, "runs": len(runs), "frames": frames,
             "resamples": resamples, "regions": regions, "differences": len(result.differences),
             "unit": result.unit, "clusters": result.clusters, "protocol": protocol,
-            "gt_lines": n_gt, "detections_per_run": n_dets,
-            "matching_seconds": result.matching_seconds, "resampling_seconds": result.resampling_seconds}
+            "gt_lines": sum(len(g) for g in gt.values()),
+            "detections_per_run": round(statistics.fmean(sum(len(p) for p in r.values()) for r in runs.values())),
+            "matching_seconds": statistics.median(load_s),
+            "resampling_seconds": statistics.median(t - s for t, s in zip(times, load_s))}

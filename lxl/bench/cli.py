@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 
 import lxl.bench
+from lxl.bench.bootstrap import BOOTSTRAP_UNITS, bench_bootstrap
 from lxl.bench.common import CACHING_MALLOC_ENV, PRESETS, log_stderr, run_subprocess
 from lxl.bench.lift import bench_lss_pooling, bench_view_transform, plugin_names
 from lxl.bench.machine import bf16_supported, machine_info, mem_available_bytes
@@ -42,6 +43,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="run the whole model in channels_last memory format")
     ap.add_argument("--skip", default="", help="comma list of sections to skip: vt,lss,model,ap")
     ap.add_argument("--ap-steps", type=int, default=400, help="training steps of the bf16-vs-fp32 AP check")
+    ap.add_argument("--bootstrap", action="store_true",
+                    help="also time lxl-report's paired bootstrap of an 8-row x 3-seed table (300 frames, 1000 "
+                         "resamples, 2 regions; lxl.bench.bootstrap), resampling sequences and frames")
     ap.add_argument("--allocator", choices=("system", "caching"), default="caching",
                     help="caching (default): the measuring subprocesses run with glibc settings that keep freed "
                          "memory (no page faults on every large tensor, as jemalloc / tcmalloc would do); "
@@ -109,6 +113,10 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             res["precision_check"] = autocast_ap_check(Path(tmp), thresholds.precision, steps=args.ap_steps,
                                                        device=args.device, log=log)
+    if args.bootstrap:
+        res["bootstrap"] = {unit: fresh(bench_bootstrap, {"repeats": 1 if args.quick else 3, "unit": unit},
+                                        label=f"bootstrap benchmark ({unit})") for unit in BOOTSTRAP_UNITS}
+        log("  bootstrap: " + ", ".join(f"{u} {r['seconds_median']:.1f} s" for u, r in res["bootstrap"].items()))
     vt = res["view_transform"]
     if "crn_occupancy" in vt and "lxl_occupancy" in vt:
         res["ratios"] = {f"crn_occupancy_over_lxl_occupancy_{k}": vt["crn_occupancy"][k] / vt["lxl_occupancy"][k]

@@ -89,6 +89,8 @@ def markdown(res: dict) -> str:
     ap = res.get("precision_check")
     if ap:
         lines += precision_markdown(ap)
+    if res.get("bootstrap"):
+        lines += bootstrap_markdown(res["bootstrap"])
     t = res["targets"]
     lines += ["| target | measured | met |", "|---|---:|:---:|"]
     for name, r in t.items():
@@ -121,3 +123,22 @@ def precision_markdown(ap: dict) -> list[str]:
         lines.append(f"| {name} | {c['value']:.4g} | {c['need']} | {'yes' if c['met'] else 'no'} |")
     lines += ["", f"Precision check: **{'passed' if ap['passed'] else 'FAILED'}**.", ""]
     return lines
+
+
+def bootstrap_markdown(b: dict) -> list[str]:
+    """The bootstrap section: ``lxl-report``'s paired bootstrap of a whole table, per resampled unit."""
+    r0 = next(iter(b.values()))
+    lines = [f"Bootstrap of `lxl-report` (`lxl.bench.bootstrap`: {r0['rows']} rows x {r0['seeds']} seeds = "
+             f"{r0['runs']} runs of synthetic trained-like predictions, {r0['detections_per_run']} detections and "
+             f"{r0['gt_lines']} ground-truth lines per run over {r0['frames']} frames, {r0['resamples']} resamples, "
+             f"regions {', '.join(r0['regions'])}, {r0['differences']} differences; reading every run's prediction "
+             f"files and the ground truth and matching them per frame, then the resampling, in a fresh process; "
+             f"median (min-max) of {r0['repeats']} runs):", "",
+             "| unit | clusters | seconds | min-max | read + match s | resampling s | load |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for unit, r in b.items():
+        la = r.get("load_avg_1min")
+        lines.append(f"| {unit} | {r['clusters']} | {r['seconds_median']:.1f} | {r['seconds_min']:.1f}-"
+                     f"{r['seconds_max']:.1f} | {r['matching_seconds']:.1f} | {r['resampling_seconds']:.1f} | "
+                     + (f"{la[0]:.2f}-{la[1]:.2f}" if la else "-") + " |")
+    return lines + [""]

@@ -159,8 +159,11 @@ def paired_differences(spec, records: list[RunRecord], refs: list[str], protocol
     except Unavailable as e:
         return None, f"the runs' predictions or ground truth cannot be read: {e}"
     load_s = time.perf_counter() - t0
-    boot = bootstrap_table(ev.gt, {}, pairs, metrics, protocol, sequences=ev.sequences, resamples=resamples,
-                           seed=seed, tables=ev.tables)
+    try:
+        boot = bootstrap_table(ev.gt, {}, pairs, metrics, protocol, sequences=ev.sequences, resamples=resamples,
+                               seed=seed, tables=ev.tables)
+    except ValueError as e:
+        return None, str(e)
     return dataclasses.replace(boot, matching_seconds=load_s, seconds=load_s + boot.resampling_seconds), None
 
 

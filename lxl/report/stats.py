@@ -100,9 +100,9 @@ class BootstrapResult:
 
     def as_dict(self) -> dict:
         return {"method": self.method, "unit": self.unit, "clusters": self.clusters, "frames": self.frames,
-                "resamples": self.resamples, "seed": self.seed, "seconds": round(self.seconds, 2),
-                "matching_seconds": round(self.matching_seconds, 2),
-                "resampling_seconds": round(self.resampling_seconds, 2), "confidence": CONFIDENCE,
+                "resamples": self.resamples, "seed": self.seed, "seconds": self.seconds,
+                "matching_seconds": self.matching_seconds, "resampling_seconds": self.resampling_seconds,
+                "confidence": CONFIDENCE,
                 "notes": list(self.notes)}
 
 
@@ -116,11 +116,19 @@ def split_metric(metric: str) -> tuple[str, str]:
     return region, stem.rsplit("_", 1)[1] + (mn.EXACT_SUFFIX if exact else "")
 
 
-def cluster_names(frame_ids: Sequence[str], sequences: Mapping[str, str] | None) -> tuple[list[str], str]:
-    """Each frame's cluster and the unit: its sequence when every frame has one, else the frame itself."""
-    if sequences is not None and all(f in sequences for f in frame_ids):
-        return [str(sequences[f]) for f in frame_ids], "sequence"
-    return list(frame_ids), "frame"
+def cluster_names(frame_ids: Sequence[str], sequences: Mapping[str, str] | None) -> tuple[list[str], str, str | None]:
+    """Each frame's cluster, the unit and why the unit is not the sequence: the frame's sequence when every frame
+    has one and there are at least two, else the frame itself."""
+    if not sequences or not any(f in sequences for f in frame_ids):
+        return list(frame_ids), "frame", "the frames have no `sequence` tag: frames resampled"
+    if not all(f in sequences for f in frame_ids):
+        n = sum(f not in sequences for f in frame_ids)
+        return list(frame_ids), "frame", f"{n} of {len(frame_ids)} frames have no `sequence` tag: frames resampled"
+    names = [str(sequences[f]) for f in frame_ids]
+    if len(set(names)) < 2:
+        return list(frame_ids), "frame", ("the frames are all of one sequence: frames resampled (frames of one "
+                                          "sequence are correlated, so the interval is too narrow)")
+    return names, "sequence", None
 
 
 def _counts(idx: np.ndarray, n_units: int) -> np.ndarray:
@@ -183,12 +191,13 @@ def bootstrap_table(
         if mt[k].frame_ids != frame_ids:
             raise ValueError(f"run {k[0]} seed {k[1]}: evaluated on other frames than run {needed[0][0]} seed "
                              f"{needed[0][1]} ({len(mt[k].frame_ids)} vs {len(frame_ids)} frames)")
-    groups, unit = cluster_names(list(frame_ids), sequences)
-    if unit == "frame":
-        notes.append("frames have no `sequence` tag: frames resampled" if sequences is None or not any(
-            f in sequences for f in frame_ids) else "some frames have no `sequence` tag: frames resampled")
+    groups, unit, why = cluster_names(list(frame_ids), sequences)
+    if why:
+        notes.append(why)
     grouped = {k: mt[k].grouped(groups) if unit == "sequence" else mt[k] for k in needed}
     n_units = len(dict.fromkeys(groups))
+    if plan and n_units < 2:
+        raise ValueError(f"{n_units} evaluated frame: nothing to resample")
     t1 = time.perf_counter()
 
     def statistic(idx, axis=-1):

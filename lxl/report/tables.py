@@ -191,7 +191,7 @@ def render_differences(spec: DictConfig, boot: BootstrapResult | None, why_not: 
     labels = {row.key: " / ".join(str(v) for v in row.labels) for row in t.rows}
     regions = dict(t.regions)
     unit = f"{boot.clusters} sequences ({boot.frames} frames)" if boot.unit == "sequence" else \
-        f"{boot.clusters} frames (the frames have no `sequence` tag, so frames, not sequences, are resampled)"
+        f"{boot.clusters} frames, not sequences (see the note below)"
     lines += [f"Δ = row − reference of the official AP (percentage points), the mean over the seeds both rows have "
               f"of the same-seed difference. 95 % interval: {boot.method}; resampled unit: {unit}; "
               f"{boot.resamples} resamples, seed {boot.seed}; per resample Δ is the mean over seeds of "

@@ -205,7 +205,14 @@ def test_frames_are_resampled_without_sequence_tags(world):
     res = rstats.bootstrap_table(world["gt"], runs, [("depth_sampling", "sampling")], ["roi/mAP_3d"], "vod",
                                  sequences=None, resamples=20, seed=0)
     assert res.unit == "frame" and res.clusters == FRAMES
-    assert any("frames resampled" in n for n in res.notes)
+    assert res.notes == ["the frames have no `sequence` tag: frames resampled"]
+    one = rstats.bootstrap_table(world["gt"], runs, [("depth_sampling", "sampling")], ["roi/mAP_3d"], "vod",
+                                 sequences={f: "only" for f in world["gt"]}, resamples=20, seed=0)
+    assert one.unit == "frame" and one.clusters == FRAMES and "all of one sequence" in one.notes[0]
+    some = rstats.bootstrap_table(world["gt"], runs, [("depth_sampling", "sampling")], ["roi/mAP_3d"], "vod",
+                                  sequences={f: "a" for f in sorted(world["gt"])[:5]}, resamples=20, seed=0)
+    assert some.unit == "frame" and some.notes == [f"{FRAMES - 5} of {FRAMES} frames have no `sequence` tag: "
+                                                   "frames resampled"]
 
 
 def test_json_schema_and_every_markdown_number_is_in_it(reported):
