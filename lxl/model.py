@@ -63,7 +63,12 @@ class CameraBranch(nn.Module):
         self.image_mean, self.image_std = tuple(image_mean), tuple(image_std)
 
     def encode(self, batch: Batch) -> list[torch.Tensor]:
-        """Per level (B, N, C_I, h_l, w_l)."""
+        """Per level (B, N, C_I, h_l, w_l): from the batch's cached neck outputs when it has them (frozen backbone
+        and neck, ``lxl.harness.feature_cache``), else from its images."""
+        if batch.neck_feats is not None:
+            b, n = batch.neck_feats[0].shape[:2]
+            levels = self.encoder.project([f.flatten(0, 1) for f in batch.neck_feats])  # (B,N,C,h,w)->(B*N,C,h,w)
+            return [f.unflatten(0, (b, n)) for f in levels]  # (B*N, C, h, w) -> (B, N, C, h, w)
         b, n = batch.images.shape[:2]
         x = normalize_images(batch.images, batch.image_sizes, self.image_mean, self.image_std)
         levels = self.encoder(x.flatten(0, 1))  # (B, N, 3, H, W) -> (B*N, 3, H, W)

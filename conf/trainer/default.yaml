@@ -13,6 +13,7 @@ limit_val_frames: null   # evaluate on the first N validation frames only
 log_every: 10            # steps between MLflow loss logs
 checkpoint_every: 200    # steps between checkpoints (also written at the end of every epoch)
 precision: fp32          # fp32 | bf16 (CPU/GPU autocast) | fp16 (GPU autocast)
+feature_cache: null      # fp16 | bf16: frozen backbone + neck outputs computed once on disk (lxl.harness.feature_cache)
 device: auto             # auto = cuda if available, else cpu
 progress: true
 visualise_frames: 3      # validation frames drawn as artifacts (image + BEV)

@@ -205,6 +205,7 @@ class TrainerConfig:
     log_every: int = MISSING
     checkpoint_every: int = MISSING
     precision: str = MISSING
+    feature_cache: str | None = MISSING
     device: str = MISSING
     progress: bool = MISSING
     visualise_frames: int = MISSING

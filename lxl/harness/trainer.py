@@ -16,17 +16,19 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torch.nn.parallel import DistributedDataParallel
-from torch.utils.data import DataLoader, Sampler
+from torch.utils.data import ConcatDataset, DataLoader, Sampler
 from tqdm import tqdm
 
 from lxl.build import build_model
-from lxl.data.pipeline import build_dataset, ensure_dataset, feature_stats
-from lxl.data.torch_data import Collate
+from lxl.data.pipeline import build_dataset, build_transforms, ensure_dataset, feature_stats
+from lxl.data.stats import default_cache_dir
+from lxl.data.torch_data import Collate, FrameDataset
 from lxl.eval import flatten as flatten_metrics
 from lxl.eval import metric_names as mn
 from lxl.harness import checkpoint as ckpt
 from lxl.harness import pretrain
 from lxl.harness.config import config_hash, flatten, resolved_container, resume_mismatch
+from lxl.harness.feature_cache import AttachedLoader, FeatureCache
 from lxl.harness.predict import evaluate_predictions, predict_split
 from lxl.harness.runtime import (
     PRECISIONS,
@@ -162,6 +164,7 @@ class Trainer:
         self.model = build_model(self.model_cfg).to(self.device)
         if self.dist.main:  # where the image encoder comes from: the run's log and the MLflow tag image_encoder
             pretrain.report_encoder(self.model_cfg, self.model, self.tracker)
+        self.features = self.feature_cache() if self.tc.feature_cache else None
         self.net = self.model
         if self.dist.world > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
@@ -181,6 +184,29 @@ class Trainer:
         self.scaler = torch.amp.GradScaler("cuda") if (self.autocast == torch.float16 and
                                                        self.device.type == "cuda") else None
         self.state = TrainState()
+
+    def feature_cache(self) -> FeatureCache:
+        """The frozen neck outputs of every train and val frame, computed once per (checkpoint, dataset, image
+        scale, storage) into ``<cache_dir>/features/`` (one writer; parallel jobs wait and read)."""
+        cfg = self.model_cfg
+        readers = [self.train_set.reader, self.val_set.reader]
+        ids = list(dict.fromkeys(fid for r in readers for fid in r.frame_ids))
+
+        def batches():  # every frame once, without augmentation (the flip leaves the image as it is anyway)
+            plain = build_transforms(cfg, False, self.stats)
+            frames = ConcatDataset([FrameDataset(r, plain) for r in readers])
+            # its own generator: iterating a loader draws a seed, which must not shift the run's global RNG
+            return DataLoader(frames, batch_size=int(self.tc.eval_batch_size), shuffle=False,
+                              num_workers=int(self.tc.num_workers), collate_fn=self.collate,
+                              generator=torch.Generator().manual_seed(0))
+
+        cache_dir = cfg.paths.cache_dir or default_cache_dir()
+        return FeatureCache.ensure(cfg, self.model.camera.encoder if self.model.camera else None, batches, ids,
+                                   cache_dir, str(self.tc.feature_cache), progress=self.progress, log=log.info)
+
+    def with_features(self, loader):
+        """``loader``'s batches with their cached neck outputs attached (the loader itself when not caching)."""
+        return loader if self.features is None else AttachedLoader(loader, self.features)
 
     # --- checkpoints ------------------------------------------------------------------------------------------
     def checkpoint(self) -> dict:
@@ -228,7 +254,7 @@ class Trainer:
         self.model.train()
         sums: dict[str, float] = defaultdict(float)
         n = 0
-        loader = self.train_loader(epoch, s.step_in_epoch)
+        loader = self.with_features(self.train_loader(epoch, s.step_in_epoch))
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{self.tc.epochs}", unit="it", disable=not self.progress,
                    initial=s.step_in_epoch, total=self.steps_per_epoch, leave=False)
         t0 = time.perf_counter()
@@ -269,7 +295,7 @@ class Trainer:
 
     def validate(self, breakdowns: bool = False, out_dir: Path | None = None):
         """Official metrics on the validation split (rank 0); returns (metrics, predictions)."""
-        preds = predict_split(self.model, self.val_loader(), self.val_set.reader, self.device,
+        preds = predict_split(self.model, self.with_features(self.val_loader()), self.val_set.reader, self.device,
                               progress=self.progress, autocast_dtype=self.autocast)
         kw = {}
         if breakdowns:

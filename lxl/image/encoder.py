@@ -100,5 +100,9 @@ class ImageEncoder(nn.Module):
         if images.dim() != 4:
             raise ValueError(f"ImageEncoder: expected (B, 3, H, W) images, got shape {tuple(images.shape)}; "
                              "flatten cameras with rearrange(x, 'b n c h w -> (b n) c h w')")
-        feats = list(self.neck(self.backbone(images)))
-        return feats if self.proj is None else self.proj(feats)
+        return self.project(list(self.neck(self.backbone(images))))
+
+    def project(self, neck_feats: list[Tensor]) -> list[Tensor]:
+        """The trainable part: neck outputs (B, neck_channels, h_l, w_l) per level -> (B, out_channels, h_l, w_l)
+        (LXL's shared 1x1 projection; the identity without one). The entry point of cached neck outputs."""
+        return list(neck_feats) if self.proj is None else self.proj(list(neck_feats))
