@@ -24,6 +24,7 @@ from lxl.bench.model import bench_model
 from lxl.bench.precision import autocast_ap_check
 from lxl.bench.render import markdown, protocol
 from lxl.bench.targets import default_thresholds_path, load_thresholds, targets
+from lxl.bench.train import bench_train_step
 from lxl.io import write_text_atomic
 
 
@@ -46,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bootstrap", action="store_true",
                     help="also time lxl-report's paired bootstrap of an 8-row x 3-seed table (300 frames, 1000 "
                          "resamples, 2 regions; lxl.bench.bootstrap), resampling sequences and frames")
+    ap.add_argument("--train", action="store_true",
+                    help="also time one training step per plugin (and LXL-R) at the small preset, fp32 and bf16, "
+                         "with and without the feature cache (lxl.bench.train)")
     ap.add_argument("--allocator", choices=("system", "caching"), default="caching",
                     help="caching (default): the measuring subprocesses run with glibc settings that keep freed "
                          "memory (no page faults on every large tensor, as jemalloc / tcmalloc would do); "
@@ -113,6 +117,17 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             res["precision_check"] = autocast_ap_check(Path(tmp), thresholds.precision, steps=args.ap_steps,
                                                        device=args.device, log=log)
+    if args.train:
+        tr = {"warmup": 1, "runs": 2} if args.quick else {"warmup": 2, "runs": 5}
+        names = plugin_names() if args.plugins is None else list(filter(None, args.plugins.split(",")))
+        res["train"] = {"protocol": {"preset": "small", "batch_size": 2, "threads": torch.get_num_threads(), **tr},
+                        "models": {}}
+        for name in [*names, None]:
+            r = fresh(bench_train_step, {"plugin": name, "overrides": PRESETS["small"], "device": args.device,
+                                         "precisions": precisions, **tr}, label=f"training-step benchmark {name}")
+            res["train"]["models"][name or "lxl_r"] = r
+            log(f"  train step {name or 'lxl_r'}: " + ", ".join(f"{k} {r[k]['median_ms']:.0f} ms" for k in
+                                                              ("fp32", "fp32_cache", "bf16", "bf16_cache") if k in r))
     if args.bootstrap:
         res["bootstrap"] = {unit: fresh(bench_bootstrap, {"repeats": 1 if args.quick else 3, "unit": unit},
                                         label=f"bootstrap benchmark ({unit})") for unit in BOOTSTRAP_UNITS}

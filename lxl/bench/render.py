@@ -89,6 +89,8 @@ def markdown(res: dict) -> str:
     ap = res.get("precision_check")
     if ap:
         lines += precision_markdown(ap)
+    if res.get("train"):
+        lines += train_markdown(res["train"])
     if res.get("bootstrap"):
         lines += bootstrap_markdown(res["bootstrap"])
     t = res["targets"]
@@ -141,4 +143,29 @@ def bootstrap_markdown(b: dict) -> list[str]:
         lines.append(f"| {unit} | {r['clusters']} | {r['seconds_median']:.1f} | {r['seconds_min']:.1f}-"
                      f"{r['seconds_max']:.1f} | {r['matching_seconds']:.1f} | {r['resampling_seconds']:.1f} | "
                      + (f"{la[0]:.2f}-{la[1]:.2f}" if la else "-") + " |")
+    return lines + [""]
+
+
+def train_markdown(res: dict) -> list[str]:
+    """The ``--train`` section of ``reports/bench.md``."""
+    p = res["protocol"]
+    lines = [f"Training step (`lxl-bench --train`, `lxl.bench.train`): preset `{p['preset']}`, "
+             f"batch {p['batch_size']}, "
+             f"{p['threads']} threads, {p['warmup']} warm-up + median of {p['runs']} steps per cell (min-max in the "
+             "JSON), a fresh process per model; backbone + neck frozen (BatchNorm too), one AdamW step with gradient "
+             "clipping per step; *cache* = the batch carries the cached neck outputs, so the frozen encoder does not "
+             "run; data loading not timed.", "",
+             "| model | fp32 ms | fp32 + cache ms | bf16 ms | bf16 + cache ms | cache speed-up fp32 | bf16 + cache vs "
+             "fp32 | load |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+
+    def cell(r, k):
+        return f"{r[k]['median_ms']:.0f}" if k in r else "-"
+
+    for name, r in res["models"].items():
+        up = (f"{r['fp32']['median_ms'] / r['fp32_cache']['median_ms']:.2f}x" if "fp32_cache" in r else "-")
+        best = r.get("bf16_cache") or r.get("bf16") or r.get("fp32_cache")
+        vs = f"{r['fp32']['median_ms'] / best['median_ms']:.2f}x" if best else "-"
+        la = r.get("load_avg_1min")
+        lines.append(f"| {name} | {cell(r, 'fp32')} | {cell(r, 'fp32_cache')} | {cell(r, 'bf16')} | "
+                     f"{cell(r, 'bf16_cache')} | {up} | {vs} | " + (f"{la[0]:.2f}-{la[1]:.2f}" if la else "-") + " |")
     return lines + [""]

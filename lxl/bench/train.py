@@ -1,0 +1,85 @@
+"""Training-step time per plugin at the small preset, fp32 and bf16 autocast, with and without the feature cache
+(``lxl-bench --train``).
+
+Protocol: the preset's model with its image backbone + neck frozen from a checkpoint (BatchNorm statistics frozen,
+as the small preset trains; the weights are random, which changes no timing), one optimiser step per call
+(``model.loss`` under autocast, then :func:`lxl.harness.steps.optimizer_step`: backward, gradient clipping, AdamW),
+on a fixed batch of ``batch_size`` frames from :func:`lxl.testing.make_batch` (collated like real frames, 1024 radar
+points each). *Without cache*: the frozen encoder runs on the images every step (as a run without
+``trainer.feature_cache``); *with cache*: the batch carries the neck outputs the cache would read (fp16-rounded,
+as stored), so the step starts at the trainable projection. Data loading is not timed in either (the cache also
+saves decoding the images only where the loader would otherwise need them; it reads them anyway for the image
+shape and visualisations). Warm-up steps, then the median of timed steps, in a fresh process per plugin.
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from lxl.bench.common import RADAR_POINTS_PER_FRAME, autocast, sync
+
+MODES = ("fp32", "bf16", "fp32_cache", "bf16_cache")
+
+
+def bench_train_step(plugin: str | None, overrides: list[str], device: str, precisions: list[str], warmup: int,
+                     runs: int, batch_size: int = 2) -> dict:
+    """ms per optimiser step of one model (``plugin`` None = LXL-R, radar only) in every mode of ``precisions``
+    x {no cache, cache}. Run it in a fresh process."""
+    from lxl.api import build_model, compose
+    from lxl.harness.feature_cache import neck_outputs
+    from lxl.harness.pretrain import state_dict_of
+    from lxl.harness.steps import optimizer_step
+    from lxl.testing import make_batch
+
+    dev = torch.device(device)
+    with tempfile.TemporaryDirectory() as tmp:
+        base = compose([*overrides, "image.checkpoint=null"])
+        torch.manual_seed(0)
+        ckpt = Path(tmp) / "encoder.pth"
+        torch.save({"meta": {"lxl_bench": "random weights, timing only"},
+                    "state_dict": state_dict_of(build_model(base).camera.encoder)}, ckpt)
+        model_ov = ["model=lxl_r"] if plugin is None else [f"view_transform={plugin}"]
+        cfg = compose([*overrides, *model_ov, f"image.checkpoint={ckpt}", "image.freeze=true",
+                       "image.norm_eval=true"])
+        torch.manual_seed(0)
+        model = build_model(cfg).to(dev).train()
+    batch = make_batch(cfg, batch_size=batch_size, seed=0, num_points=RADAR_POINTS_PER_FRAME).to(dev)
+    cached = None
+    if model.camera is not None:
+        feats = neck_outputs(model.camera.encoder, batch, cfg.dataset.image_mean, cfg.dataset.image_std)
+        cached = type(batch)(**{**batch.__dict__,
+                                "neck_feats": tuple(f.half().float().unsqueeze(1) for f in feats)})  # one camera
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=1e-4)
+    out: dict = {"plugin": plugin or "lxl_r (radar only)", "batch_size": batch_size, "warmup": warmup, "runs": runs,
+                 "trainable_params_m": round(sum(p.numel() for p in params) / 1e6, 3)}
+    for prec in precisions:
+        dtype = None if prec == "fp32" else torch.bfloat16
+        for use_cache in (False, True):
+            if use_cache and cached is None:
+                continue
+            b = cached if use_cache else batch
+
+            def step(b=b, dtype=dtype):
+                with autocast(dev, dtype):
+                    loss = model.loss(b)["loss"]
+                optimizer_step(model, opt, loss, grad_clip=10.0)
+
+            for _ in range(warmup):
+                step()
+            ts = []
+            for _ in range(runs):
+                sync(dev)
+                t0 = time.perf_counter()
+                step()
+                sync(dev)
+                ts.append((time.perf_counter() - t0) * 1e3)
+            out[prec + ("_cache" if use_cache else "")] = {"median_ms": round(statistics.median(ts), 1),
+                                                          "min_ms": round(min(ts), 1), "max_ms": round(max(ts), 1)}
+    return out
+

@@ -1,0 +1,25 @@
+"""``lxl-bench --train`` (``lxl.bench.train``): one training step per model, fp32 / bf16 x with / without the
+cached neck outputs; LXL-R (no image branch) has no cache cells; the markdown has a row per model."""
+
+import torch
+
+from lxl.bench.render import train_markdown
+from lxl.bench.train import bench_train_step
+
+SMOKE = ["experiment=smoke"]
+
+
+def test_train_step_cells_and_markdown():
+    precisions = ["fp32", "bf16"] if torch.backends.mkldnn.is_available() else ["fp32"]
+    r = bench_train_step("sampling", SMOKE, "cpu", precisions, warmup=1, runs=2)
+    want = {p + c for p in precisions for c in ("", "_cache")}
+    assert want <= set(r) and r["plugin"] == "sampling" and r["trainable_params_m"] > 0
+    for k in want:
+        assert 0 < r[k]["min_ms"] <= r[k]["median_ms"] <= r[k]["max_ms"]
+    radar = bench_train_step(None, SMOKE, "cpu", ["fp32"], warmup=1, runs=2)
+    assert "fp32" in radar and "fp32_cache" not in radar
+    md = "\n".join(train_markdown({"protocol": {"preset": "smoke", "batch_size": 2, "threads": 1, "warmup": 1,
+                                                "runs": 2}, "models": {"sampling": r, "lxl_r": radar}}))
+    row = next(line for line in md.splitlines() if line.startswith("| sampling |"))
+    assert f"| {r['fp32']['median_ms']:.0f} | {r['fp32_cache']['median_ms']:.0f} |" in row
+    assert next(line for line in md.splitlines() if line.startswith("| lxl_r |")).count("| - |") >= 2
