@@ -661,7 +661,7 @@ class _Canvas:
         self.image = image  # None: only masks / ids are drawn
         w, h = size
         self.size = size
-        self.ids = np.zeros((h, w), np.int32) if image is not None else None  # the main canvas's only
+        self.ids = np.zeros((h, w), np.uint16) if image is not None else None  # the main canvas's only
         self.p2, self.t = img_T_cam, cam_T_radar
         self.cam_pos = np.linalg.inv(cam_T_radar)[:3, 3]
         self.lights: list[tuple[np.ndarray, tuple]] = []  # emitters, drawn after the exposure is applied
@@ -725,9 +725,10 @@ class _Canvas:
         coef = nrm @ self.k_inv  # nrm . (K^-1 [u, v, 1]) = coef . [u, v, 1]
         den = (coef[0] * (f * xs + (f - 1) / 2))[None, :] + (coef[1] * (f * ys + (f - 1) / 2) + coef[2])[:, None]
         with np.errstate(divide="ignore", invalid="ignore"):
-            z = float(nrm @ cam.mean(0)) / den
+            z = np.divide(float(nrm @ cam.mean(0)), den, out=den)
         # inside a convex planar polygon the depth lies between its vertices' (guards rounding at grazing angles)
-        z = np.clip(np.nan_to_num(z, nan=0.0, posinf=0.0, neginf=0.0), cam[:, 2].min(), cam[:, 2].max())
+        np.minimum(z, cam[:, 2].max(), out=z)
+        np.maximum(z, cam[:, 2].min(), out=z)
         np.copyto(self.depth[y0:y1 + 1, x0:x1 + 1], z, where=inside)
 
     def cuboid(self, box: np.ndarray, colour, obj_id: int = 0, mask=None, top_colour=None) -> None:
@@ -835,7 +836,8 @@ def _render(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> tuple[n
     # sky gradient
     sky_top, sky_bottom = np.array([200, 140, 90], np.float32), np.array([235, 215, 200], np.float32)
     a = np.linspace(0, 1, h, dtype=np.float32)[:, None, None]
-    img = np.ascontiguousarray(np.broadcast_to(sky_top * (1 - a) + sky_bottom * a, (h, w, 3)))
+    column = np.round(sky_top * (1 - a) + sky_bottom * a).astype(np.uint8)  # (h, 1, 3)
+    img = cv2.resize(column, (w, h), interpolation=cv2.INTER_NEAREST)
     cv = _Canvas(img, p2, t, (w, h), cfg.depth_downsample)
     far, back = 400.0, -20.0
     rh, wk = scene.road_half, scene.walk
@@ -889,7 +891,8 @@ def _render(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> tuple[n
         elif np.hypot(*(scene.objects[v].box[:2] - cv.cam_pos[:2])) < 150.0:
             _draw_object(cv, scene.objects[v], v + 1, lighting=scene.lighting)
     # visible fraction of each annotated object from the id buffer vs its own full silhouette
-    shown = np.bincount(cv.ids.ravel(), minlength=len(scene.objects) + 1)
+    n_ids = len(scene.objects) + 1
+    shown = np.rint(cv2.calcHist([cv.ids], [0], None, [n_ids], [0, n_ids]).reshape(-1)).astype(np.int64)
     visible = []
     m = np.zeros((h, w), np.uint8)
     solo = _Canvas(None, p2, t, (w, h))
@@ -900,37 +903,36 @@ def _render(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> tuple[n
             _draw_object(solo, o, 0, mask=m)
             full = cv2.countNonZero(m)
         visible.append(float(shown[i + 1]) / full if full else 0.0)
-    # lighting and sensor
-    noise_lo = cv2.resize(rng.standard_normal((max(h // 16, 2), max(w // 16, 2)), dtype=np.float32), (w, h))
-    img += (noise_lo * np.float32(8.0))[..., None]
+    # exposure, then low-frequency and per-pixel sensor noise (8-bit arithmetic with saturation, as OpenCV's)
+    lo = rng.standard_normal((max(h // 16, 2), max(w // 16, 2)), dtype=np.float32)
     scale = max(w / 484.0, 1.0)  # blur radii follow the resolution
-
-    def add_sensor_noise(sigma: float) -> None:
-        # a random 128 x 128 tile of per-pixel noise, tiled from a random offset (cheap at full resolution)
-        tile = rng.standard_normal((128, 128, 3), dtype=np.float32) * np.float32(sigma)
-        oy, ox = (int(v) for v in rng.integers(0, 128, 2))
-        strip = np.tile(np.roll(tile, (-oy, -ox), axis=(0, 1)), (1, -(-w // 128), 1))[:, :w]
-        for r0 in range(0, h, 128):
-            img[r0:r0 + 128] += strip[:min(128, h - r0)]
-
     if scene.lighting == "dark":
-        img *= np.float32(rng.uniform(0.18, 0.3))
-        img += np.array([12.0, 4.0, 0.0], np.float32)
+        gain = float(rng.uniform(0.18, 0.3))
+        img = cv2.add(cv2.addWeighted(img, gain, img, 0.0, 0.0), (12.0, 4.0, 0.0, 0.0))
+        cv.image = img
         for pts, col in cv.lights:  # lights keep their brightness at night
             cv.poly(pts, col, ids=False, depth=False)
-        add_sensor_noise(7.0)
+        sigma = 7.0
     elif scene.lighting == "shiny":
-        img *= np.float32(rng.uniform(1.3, 1.7))
-        img += np.float32(25.0)
-        small = cv2.resize(np.clip(img - 200.0, 0, 1e4), (max(w // 4, 1), max(h // 4, 1)), interpolation=cv2.INTER_AREA)
-        bloom = cv2.resize(cv2.GaussianBlur(small, (0, 0), 2.0 * scale), (w, h))  # sigma 8 px at 484 wide
-        img += np.float32(0.6) * bloom
-        add_sensor_noise(3.0)
+        gain = float(rng.uniform(1.3, 1.7))
+        small = cv2.resize(img, (max(w // 4, 1), max(h // 4, 1)), interpolation=cv2.INTER_AREA)
+        bright = cv2.addWeighted(small, gain, small, 0.0, 25.0 - 200.0)  # what over-exposes, saturated at 255
+        bloom = cv2.resize(cv2.GaussianBlur(bright, (0, 0), 2.0 * scale), (w, h))  # sigma 8 px at 484 wide
+        img = cv2.addWeighted(cv2.addWeighted(img, gain, img, 0.0, 25.0), 1.0, bloom, 0.6, 0.0)
+        sigma = 3.0
     else:
-        img *= np.float32(rng.uniform(0.85, 1.12))
-        add_sensor_noise(3.0)
-    out = np.clip(img, 0, 255, out=img).astype(np.uint8)
-    return cv2.GaussianBlur(out, (0, 0), 0.6 * scale), visible, cv.depth
+        gain = float(rng.uniform(0.85, 1.12))
+        img = cv2.addWeighted(img, gain, img, 0.0, 0.0)
+        sigma = 3.0
+    # a random 128 x 128 tile of per-pixel noise, tiled from a random offset (cheap at full resolution)
+    tile = rng.standard_normal((128, 128, 3), dtype=np.float32) * np.float32(sigma)
+    oy, ox = (int(v) for v in rng.integers(0, 128, 2))
+    strip = np.tile(np.roll(tile, (-oy, -ox), axis=(0, 1)), (1, -(-w // 128), 1))[:, :w]
+    noise = cv2.resize(np.repeat(lo[..., None] * np.float32(8.0 * gain), 3, axis=2), (w, h))
+    for r0 in range(0, h, 128):
+        noise[r0:r0 + 128] += strip[:min(128, h - r0)]
+    img = cv2.add(img, noise, dtype=cv2.CV_8U)
+    return cv2.GaussianBlur(img, (0, 0), 0.6 * scale), visible, cv.depth
 
 
 def encode_depth(depth: np.ndarray) -> bytes:
