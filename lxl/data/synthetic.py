@@ -3,8 +3,9 @@
 Nothing can be downloaded on our machines, so this generator is the default dataset: the real readers load
 its output unchanged. It aims to be a fair, non-trivial world in which both modalities matter and in which the
 premises of the paper's comparison hold (image depth is ambiguous, radar alone does not tell the classes apart,
-3-D occupancy is not the BEV occupancy stretched over a height profile). Every knob lives in
-``conf/dataset/base/synth.yaml`` (the ``dataset.synth`` block; :class:`SynthConfig` takes the same keys):
+3-D occupancy is not the BEV occupancy stretched over a height profile); docs/synthetic.md has the knobs' table,
+the on-disk additions and the measured cost. Every knob lives in ``conf/dataset/base/synth.yaml`` (the
+``dataset.synth`` block; :class:`SynthConfig` takes the same keys):
 
 * **Sequences**: the frames come in clips of ``sequence_frames`` consecutive frames ``frame_interval`` seconds
   apart, VoD-like: the ego drives along the road at a constant speed, objects persist and move at constant
