@@ -29,22 +29,12 @@ from lxl.eval.metric_names import AP_FORMULAS, R11, R40, TJ4D_AP, primary_region
 from lxl.harness.config import default_tracking_uri
 from lxl.harness.sweep_file import SweepFileError, default_output, default_report, load_sweep, preset_of, run_in
 from lxl.io import write_json_atomic, write_text_atomic
-from lxl.report.runs import ReportError, RunIdentity, select_runs
+from lxl.report.runs import ReportError, RunIdentity, display_path, select_runs
 from lxl.report.tables import Book, RunRecord, difference_metrics, records_from_runs, render_report, report_json
 
 PROTOCOL_NAMES = {"vod": "View-of-Delft", "tj4d": "TJ4DRadSet"}
 FORMULA_NAMES = {R11: "R11", R40: "R40", TJ4D_AP: "TJ4D released formula"}
 DEFAULT_FORMULA = {"vod": R11, "tj4d": TJ4D_AP}
-
-
-def display_path(path: Path) -> str:
-    """A path fit for a committed report: relative to the working directory when below it, else the last two
-    components (``sweeps/ablation.yaml``, ``ablation_small/mlflow.db``); never the machine's absolute path."""
-    path = Path(path).resolve()
-    cwd = Path.cwd().resolve()
-    if path.is_relative_to(cwd):
-        return path.relative_to(cwd).as_posix()
-    return Path(*path.parts[-2:]).as_posix()
 
 
 def _ap_formula(runs, protocol: str) -> str:

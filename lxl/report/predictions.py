@@ -13,7 +13,7 @@ from pathlib import Path
 from lxl.data.kitti import KittiLabels, parse_label_file
 from lxl.errors import DataFormatError
 from lxl.eval.bootstrap import MatchTables, match_tables
-from lxl.report.runs import ReportError
+from lxl.report.runs import ReportError, display_path
 from lxl.report.stats import SEQUENCE_TAG, full_set_ap, isclose_ap, split_metric
 from lxl.report.tables import RunRecord
 
@@ -36,6 +36,12 @@ def _name(r: RunRecord) -> str:
     return f"run {r.run_id[:8]} ({r.row} seed {r.seed})"
 
 
+def _short(e: DataFormatError) -> str:
+    """The error's message with its file named as a report may name it (no machine path: the text goes into the
+    report)."""
+    return str(e).replace(e.path, display_path(e.path)) if e.path else str(e)
+
+
 def _ground_truth(params: dict, dataset_root: Path | None):
     from lxl.data.readers import open_dataset, read_tags
 
@@ -45,13 +51,15 @@ def _ground_truth(params: dict, dataset_root: Path | None):
     if root is None:
         raise Unavailable("the runs' params have no dataset.root (pass --dataset-root)")
     if not root.is_dir():
-        raise Unavailable(f"dataset.root {root}: no such folder (pass --dataset-root)")
+        raise Unavailable(f"dataset.root `{display_path(root)}`: no such folder (pass --dataset-root)")
     try:
         reader = open_dataset(root, kind, split, images=False)
         ids = list(reader.frame_ids)
         gt = {f: parse_label_file(reader.label_path(f)) for f in ids}
         tags = {f: read_tags(reader.tags_path(f)) for f in ids}
-    except (DataFormatError, ValueError) as e:
+    except DataFormatError as e:
+        raise Unavailable(f"ground truth: {_short(e)}") from None
+    except ValueError as e:
         raise Unavailable(f"ground truth: {e}") from None
     return kind, ids, gt, {f: t[SEQUENCE_TAG] for f, t in tags.items() if SEQUENCE_TAG in t}
 
@@ -80,7 +88,7 @@ def load_evidence(records: Sequence[RunRecord], metrics: Sequence[str], dataset_
         try:
             pred = {f: parse_label_file(pred_dir / f"{f}.txt", require_score=True) for f in ids}
         except DataFormatError as e:
-            raise Unavailable(f"{_name(r)}: {e}") from None
+            raise Unavailable(f"{_name(r)}: {_short(e)}") from None
         t = match_tables(gt, pred, kind, regions=regions, metrics=box, recall_points=recall_points)
         full = full_set_ap(t)
         for m in metrics:

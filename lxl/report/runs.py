@@ -45,6 +45,16 @@ class RunIdentity:
         return " = ".join(self.presets)
 
 
+def display_path(path: str | Path) -> str:
+    """A path fit for a committed report: relative to the working directory when below it, else the last two
+    components (``sweeps/ablation.yaml``, ``ablation_small/mlflow.db``); never the machine's absolute path."""
+    path = Path(path).resolve()
+    cwd = Path.cwd().resolve()
+    if path.is_relative_to(cwd):
+        return path.relative_to(cwd).as_posix()
+    return Path(*path.parts[-2:]).as_posix()
+
+
 def _value(text):
     """A param string (``str()`` of a resolved config value) or override value as plain Python."""
     if not isinstance(text, str):

@@ -117,11 +117,13 @@ def plot_table(spec, cells: dict, path: Path, title: str) -> Path:
     data = bar_data(spec, cells)
     names = ["\n".join(str(v) for v in r.labels) for r in rows]
     has_paper = any(r.get("paper") for r in rows)
-    n_panels = len(regions) + (1 if has_paper else 0)
-    fig, axes = plt.subplots(1, n_panels, figsize=(max(5.0, 0.9 * len(rows) + 2.0) * n_panels, 4.6), squeeze=False)
+    width = max(5.0, 0.75 * len(rows) + 1.5)
+    fig = plt.figure(figsize=(width * len(regions), 9.0 if has_paper else 4.8))
+    grid = fig.add_gridspec(2 if has_paper else 1, len(regions))
+    ours_axes = [fig.add_subplot(grid[0, i]) for i in range(len(regions))]
     xs = np.arange(len(rows))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for i, (ax, region) in enumerate(zip(axes[0], regions)):
+    for i, (ax, region) in enumerate(zip(ours_axes, regions)):
         bars = data[region]
         means = [m for _, m, _, _ in bars]
         ax.bar(xs, means, 0.6, color=colours[i % len(colours)])
@@ -130,23 +132,22 @@ def plot_table(spec, cells: dict, path: Path, title: str) -> Path:
             ax.errorbar([xs[j] for j, _ in err], [means[j] for j, _ in err], yerr=[h for _, h in err], fmt="none",
                         ecolor="black", capsize=4, lw=1)
         for j, (_, m, _, n) in enumerate(bars):
-            if n:
-                ax.annotate(f"n={n}", (xs[j], 0), xytext=(0, 2), textcoords="offset points", ha="center",
-                            fontsize=6, color="white" if m > 0 else "black")
+            ax.annotate(f"n={n}" if n else "no run", (xs[j], 0), xytext=(0, 2), textcoords="offset points",
+                        ha="center", fontsize=6, color="white" if n and m > 0 else "black")
         ax.set_xticks(xs, names, rotation=35, ha="right", fontsize=7)
         ax.set_title(f"ours: {t.regions[region]} — {name}\n(mean over seeds, 95 % t-interval)", fontsize=8)
         ax.set_ylabel("AP (%)")
-    if has_paper:
-        ax = axes[0][-1]
-        width = 0.8 / len(regions)
+    if has_paper:  # a panel of its own below ours, spanning the figure
+        ax = fig.add_subplot(grid[1, :])
+        bw = 0.8 / len(regions)
         for i, region in enumerate(regions):
             vals = [float(r.paper[region][-1]) if r.get("paper") and region in r.paper else np.nan for r in rows]
-            ax.bar(xs - 0.4 + width * (i + 0.5), vals, width, color=colours[i % len(colours)], alpha=0.45,
+            ax.bar(xs - 0.4 + bw * (i + 0.5), vals, bw, color=colours[i % len(colours)], alpha=0.45,
                    label=t.regions[region])
         ax.set_xticks(xs, names, rotation=35, ha="right", fontsize=7)
         ax.set_title(f"the paper's {name} (its dataset and schedule: not comparable)", fontsize=8)
         ax.set_ylabel("AP (%)")
-        ax.legend(fontsize=6)
+        ax.legend(fontsize=6, loc="upper right")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     path = Path(path)

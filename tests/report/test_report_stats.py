@@ -307,7 +307,9 @@ def test_moved_dataset_is_found_with_dataset_root(world, tmp_path, capsys):
     shutil.move(str(world["data"]), str(tmp_path / "gone"))
     try:
         assert report_main(argv, world["out"]) == 0
-        assert "Not computed: the runs' predictions or ground truth cannot be read: dataset.root " in report.read_text()
+        text = report.read_text()
+        assert "Not computed: the runs' predictions or ground truth cannot be read: dataset.root `world0/vod`: no " \
+            "such folder (pass --dataset-root)" in text and str(tmp_path.parent) not in text
         assert report_main(argv + ["--dataset-root", str(moved), "--overwrite"], world["out"]) == 0
         assert json.loads(report.with_suffix(".json").read_text())["bootstrap"]["computed"]
     finally:
