@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
-        root = generate_dataset(Path(tmp) / "vod", SynthConfig(frames=args.frames, image_size=VOD_NATIVE_SIZE,
+        root = generate_dataset(Path(tmp) / "vod", SynthConfig(frames=args.frames, seed=0, image_size=VOD_NATIVE_SIZE,
                                                                val_fraction=0.0), progress=False)
         ds = open_dataset(root, "vod", split="train")
         for i in range(len(ds)):
