@@ -316,6 +316,15 @@ def test_moved_dataset_is_found_with_dataset_root(world, tmp_path, capsys):
         shutil.move(str(tmp_path / "gone"), str(world["data"]))
 
 
+def test_an_existing_json_is_not_replaced_without_overwrite(tmp_path, capsys):
+    (tmp_path / "ablation.json").write_text("{}")
+    assert _report_main([str(SWEEP), "--output", str(tmp_path / "none"), "--report",
+                         str(tmp_path / "ablation.md")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "ablation.json: exists outside the sweep's output folder; pass --overwrite" in err
+    assert (tmp_path / "ablation.json").read_text() == "{}" and not (tmp_path / "ablation.md").exists()
+
+
 def test_a_reference_that_is_not_a_row_is_a_one_line_error(tmp_path, capsys):
     text = SWEEP.read_text().replace("references: [depth_sampling, sampling]", "references: [depth_sampling, nope]")
     assert "nope" in text
