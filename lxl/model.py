@@ -3,6 +3,7 @@
     radar points --RadarBranch--> radar BEV (B, C_P, Y, X) --OccupancyNet--> occupancy (B, Z, Y, X)
     image --ImageEncoder--> levels (B, N, C_I, h_l, w_l) --DepthHead--> depth (B, N, D, h_l, w_l)
     (levels, depth, occupancy, points) --ViewTransform--> image BEV (B, C_I, Y, X)
+    true depth maps of the batch --true_depth_levels--> one-hot depth per level (for a plugin needing true_depth)
     (image BEV, radar BEV) --Fusion--> BEV (B, C, Y, X) --CenterHead--> detections
 
 LXL-R is the same detector without the camera branch and the fusion (its head reads the radar BEV).
@@ -13,12 +14,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from lxl.data.torch_data import normalize_images
 from lxl.geometry import wrap_angle
+from lxl.geometry.grid import Grid
 from lxl.types import Batch, Detections
-from lxl.view_transform.base import ViewTransform, ViewTransformInput
+from lxl.view_transform.base import TRUE_DEPTH, ViewTransform, ViewTransformInput
 
 
 class OccupancyNet(nn.Module):
@@ -33,6 +36,74 @@ class OccupancyNet(nn.Module):
 
     def forward(self, radar_bev: torch.Tensor) -> torch.Tensor:
         return self.conv(radar_bev).sigmoid()
+
+
+def true_depth_levels(
+    depth_maps: torch.Tensor, depth_map_sizes: torch.Tensor, image_sizes: torch.Tensor, image_shape: tuple[int, int],
+    level_shapes: list[tuple[int, int]], grid: Grid,
+) -> tuple[torch.Tensor, ...]:
+    """The true depth per feature level as one-hot depth bins (the view transforms' ``true_depth``).
+
+    Depth pixel (i, j) of a frame's (W', H') map stands for the image block it covers (``Batch.depth_maps``): it sits
+    at the block centre ``(u, v) = ((j + 0.5) W / W', (i + 0.5) H / H')`` in the pixel coordinates of the padded
+    input (pixel p covering [p, p + 1); (W, H) = ``image_sizes``, so any image resize is accounted for). Feature cell
+    (r, c) of a level of shape (h, w), stride ``(s_y, s_x) = (H_pad / h, W_pad / w)``, covers
+    ``[c s_x, (c + 1) s_x) x [r s_y, (r + 1) s_y)`` and gets the minimum positive depth among the depth pixels whose
+    centre lies in it and the depth pixel under its own centre: the nearest surface the cell shows (a foreground
+    object, not the background around it, nor a mean that lies on neither); when the map is at least as fine as the
+    level (every preset) the pixel under the centre is one of the others and this is the block minimum, when it is
+    coarser the pixel under the centre keeps every cell covered (nearest neighbour). The depth is binned as the depth
+    net's and the sampling's bins: ``k = floor(d / step)``, ``step = grid.max_depth / D``, one-hot. A cell without
+    depth (sky, padding, all depths at or beyond ``max_depth``) gets an all-zero distribution.
+
+    Args:
+        depth_maps: (B, N, H', W') metres, 0 = no depth, zero-padded.
+        depth_map_sizes: (B, 2) ``(W', H')`` of each map before padding.
+        image_sizes: (B, 2) ``(W, H)`` of each image before padding.
+        image_shape: (H_pad, W_pad) of the padded network input.
+        level_shapes: (h_l, w_l) of every feature level.
+        grid: D = ``grid.depth_bins`` bins over [0, ``grid.max_depth``).
+
+    Returns:
+        Per level (B, N, D, h_l, w_l) float32 one-hot (all-zero where a cell has no depth).
+    """
+    b, n, hd, wd = depth_maps.shape
+    dev = depth_maps.device
+    d = depth_maps.float()
+    inf = torch.tensor(float("inf"), device=dev)
+    map_wh = depth_map_sizes.to(dev, torch.float64)  # (B, 2)
+    img_wh = image_sizes.to(dev, torch.float64)  # (B, 2)
+    pitch = img_wh / map_wh  # (B, 2): image pixels per depth pixel along x, y
+    j = torch.arange(wd, device=dev, dtype=torch.float64)
+    i = torch.arange(hd, device=dev, dtype=torch.float64)
+    u = (j[None] + 0.5) * pitch[:, :1]  # (B, W') depth pixel centres
+    v = (i[None] + 0.5) * pitch[:, 1:]  # (B, H')
+    in_map = (j[None] < map_wh[:, :1])[:, None, None, :] & (i[None] < map_wh[:, 1:])[:, None, :, None]  # (B,1,H',W')
+    d = torch.where(in_map & (d > 0), d, inf)  # (B, N, H', W'): no depth never wins the minimum
+    cam = torch.arange(b * n, device=dev).view(b, n, 1, 1)  # flat camera index
+    out = []
+    for h, w in level_shapes:
+        sy, sx = image_shape[0] / h, image_shape[1] / w
+        # the depth-pixel centres in each cell: scatter-min over the cells' flat index
+        row = torch.floor(v / sy).long().clamp(0, h - 1)  # (B, H'); a centre lies inside its image, inside the map
+        col = torch.floor(u / sx).long().clamp(0, w - 1)  # (B, W')
+        flat = (cam * h + row[:, None, :, None]) * w + col[:, None, None, :]  # (B, N, H', W')
+        cell = torch.full((b * n * h * w,), float("inf"), device=dev).scatter_reduce_(
+            0, flat.reshape(-1), d.reshape(-1), "amin").view(b, n, h, w)
+        # the depth pixel under each cell's centre (inside the image)
+        cu = (torch.arange(w, device=dev, dtype=torch.float64) + 0.5) * sx  # (w,)
+        cv = (torch.arange(h, device=dev, dtype=torch.float64) + 0.5) * sy  # (h,)
+        cj = torch.floor(cu[None] / pitch[:, :1]).long()  # (B, w)
+        ci = torch.floor(cv[None] / pitch[:, 1:]).long()  # (B, h)
+        inside = (cu[None] < img_wh[:, :1])[:, None, None, :] & (cv[None] < img_wh[:, 1:])[:, None, :, None]
+        under = d[torch.arange(b, device=dev).view(b, 1, 1, 1), torch.arange(n, device=dev).view(1, n, 1, 1),
+                  ci.clamp(0, hd - 1)[:, None, :, None], cj.clamp(0, wd - 1)[:, None, None, :]]  # (B, N, h, w)
+        depth = torch.minimum(cell, torch.where(inside, under, inf))  # (B, N, h, w), inf = no depth
+        k = torch.floor(depth / grid.depth_bin_size)
+        valid = torch.isfinite(depth) & (k < grid.depth_bins)
+        oh = F.one_hot(torch.where(valid, k, torch.zeros_like(k)).long(), grid.depth_bins).float()  # (B,N,h,w,D)
+        out.append((oh * valid[..., None]).permute(0, 1, 4, 2, 3))  # (B, N, h, w, D) -> (B, N, D, h, w)
+    return tuple(out)
 
 
 class CameraBranch(nn.Module):
@@ -74,6 +145,16 @@ class CameraBranch(nn.Module):
         levels = self.encoder(x.flatten(0, 1))  # (B, N, 3, H, W) -> (B*N, 3, H, W)
         return [f.unflatten(0, (b, n)) for f in levels]  # (B*N, C, h, w) -> (B, N, C, h, w)
 
+    def true_depth(self, batch: Batch, levels: list[torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        """Per level (B, N, D, h_l, w_l) one-hot true depth from the batch's depth maps (:func:`true_depth_levels`)."""
+        if batch.depth_maps is None or batch.depth_map_sizes is None:
+            raise ValueError(f"view transform {self.view_transform.name!r} needs the true depth: the batch has no "
+                             "depth maps (Batch.depth_maps; the data pipeline loads them for it from a dataset that "
+                             "has them, a synthetic one)")
+        return true_depth_levels(batch.depth_maps, batch.depth_map_sizes, batch.image_sizes,
+                                 tuple(batch.images.shape[-2:]), [tuple(f.shape[-2:]) for f in levels],
+                                 self.view_transform.grid)
+
     def predict_depth(self, levels: list[torch.Tensor]):
         """Per level probabilities and logits (B, N, D, h_l, w_l), or (None, None)."""
         if self.depth_head is None:
@@ -85,10 +166,11 @@ class CameraBranch(nn.Module):
     def forward(self, batch: Batch, occupancy: torch.Tensor | None):
         levels = self.encode(batch)
         depth, logits = self.predict_depth(levels)
+        true_depth = self.true_depth(batch, levels) if TRUE_DEPTH in self.view_transform.needs else None
         inp = ViewTransformInput(
             image_feats=tuple(levels), image_shape=tuple(batch.images.shape[-2:]), img_T_radar=batch.img_T_radar,
             depth=depth, depth_logits=logits, radar_occupancy=occupancy, radar_points=batch.points,
-            radar_points_mask=batch.points_mask, point_features=batch.point_features,
+            radar_points_mask=batch.points_mask, point_features=batch.point_features, true_depth=true_depth,
         ).restrict(self.view_transform.needs)
         return self.view_transform(inp)
 

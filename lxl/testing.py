@@ -1,8 +1,9 @@
 """Test-input factories and the plugin contract, shared by lxl's tests and third-party plugin authors.
 
 * :func:`make_batch` — a random but valid :class:`~lxl.types.Batch` for a config: radar points inside the
-  point-cloud range, an image of the configured size, the dataset's real calibration scaled to it, and GT
-  boxes of the configured classes inside the camera view.
+  point-cloud range, an image of the configured size, the dataset's real calibration scaled to it, GT
+  boxes of the configured classes inside the camera view and, where the data pipeline would load them, depth maps
+  of that scene (:func:`scene_depth_map`).
 * :func:`check_view_transform` — the view-transform plugin contract, callable from any plugin's own tests.
 * :func:`plugin_config` / :func:`plugin_from_yaml` — a built-in plugin's ``conf/view_transform/<name>.yaml`` node,
   and the plugin built from it (through :func:`~lxl.view_transform.build_view_transform`) with overrides.
@@ -20,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from lxl.data.synthetic import BICYCLE, CLASSES, SynthConfig
 from lxl.data.torch_data import Collate
-from lxl.geometry import project_to_image
+from lxl.geometry import box_corners, project_to_image
 from lxl.geometry.grid import Grid
 from lxl.types import Batch, Sample
 
@@ -142,9 +143,53 @@ def dataset_calibration(kind: str, image_size: tuple[int, int]) -> tuple[np.ndar
     return img_T_cam, cam_T_radar
 
 
+MAP_DOWNSAMPLE = 2  # make_sample's depth maps: the image size divided by this (rounded down)
+MAX_SCENE_DEPTH = 80.0  # metres: farther ground is "no depth" in make_sample's depth maps (as sky)
+
+
+def scene_depth_map(img_T_cam: np.ndarray, cam_T_radar: np.ndarray, image_size: tuple[int, int],
+                    map_size: tuple[int, int], ground: float, boxes: np.ndarray) -> np.ndarray:
+    """A depth map (H', W') float32 of a flat world seen by the camera: the ground plane ``z = ground`` (radar frame)
+    up to :data:`MAX_SCENE_DEPTH` (0 beyond it and above the horizon), and in front of it each box's projected
+    bounding rectangle at the camera depth of its centre (the nearer surface wins). Pixel (i, j) is the depth at
+    the centre ``((j + 0.5) W / W', (i + 0.5) H / H')`` of the image block it stands for (``Sample.depth_map``).
+
+    Args:
+        img_T_cam, cam_T_radar: the calibration; image_size: (W, H); map_size: (W', H').
+        ground: the ground's z in the radar frame; boxes: (K, 7) radar-frame boxes.
+    """
+    (w, h), (wd, hd) = image_size, map_size
+    u = (np.arange(wd) + 0.5) * w / wd
+    v = (np.arange(hd) + 0.5) * h / hd
+    uv1 = np.stack(np.broadcast_arrays(u[None, :], v[:, None], 1.0), -1)  # (H', W', 3)
+    k_inv = np.linalg.inv(img_T_cam[:, :3])
+    a = uv1 @ k_inv.T  # camera point = depth * a - b: pixel * depth = K X + p
+    b = k_inv @ img_T_cam[:, 3]
+    n = cam_T_radar[:3, 2]  # the radar z axis in the camera: the plane n . X = n . t + ground
+    c = n @ cam_T_radar[:3, 3] + ground
+    denom = a @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = (c + n @ b) / denom
+    depth = np.where((denom != 0) & (depth > 0) & (depth < MAX_SCENE_DEPTH), depth, np.inf)
+    for box in boxes:
+        corners = box_corners(box)[0]  # (8, 3)
+        uv, d = project_to_image(corners, img_T_cam, cam_T_radar)
+        if (d <= 0).any():
+            continue
+        (u0, v0), (u1, v1) = uv.min(0), uv.max(0)
+        _, dc = project_to_image(box[None, :3], img_T_cam, cam_T_radar)
+        inside = (u[None, :] >= u0) & (u[None, :] < u1) & (v[:, None] >= v0) & (v[:, None] < v1)
+        depth = np.where(inside, np.minimum(depth, dc[0]), depth)
+    return np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+
+
 def make_sample(cfg: DictConfig, rng: np.random.Generator, num_points: int = 300, num_boxes: int = 4,
-                frame_id: str = "00000") -> Sample:
-    """One random valid frame for ``cfg`` (features named as ``cfg.dataset.features``)."""
+                frame_id: str = "00000", depth_map: bool | None = None) -> Sample:
+    """One random valid frame for ``cfg`` (features named as ``cfg.dataset.features``), with a depth map of its scene
+    (:func:`scene_depth_map`) if ``depth_map``; None: where the data pipeline would load one (``dataset.depth_maps``
+    or a view transform needing ``true_depth``)."""
+    from lxl.data.pipeline import needs_true_depth
+
     kind = cfg.dataset.kind
     w, h = config_image_size(cfg)
     img_T_cam, cam_T_radar = dataset_calibration(kind, (w, h))
@@ -173,18 +218,27 @@ def make_sample(cfg: DictConfig, rng: np.random.Generator, num_points: int = 300
             names.append(name)
             boxes.append(box)
     image = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    boxes = np.asarray(boxes).reshape(-1, 7)
+    if depth_map is None:
+        depth_map = needs_true_depth(cfg) or bool(cfg.dataset.get("depth_maps", False))
+    dmap = None
+    if depth_map:
+        size = (max(1, w // MAP_DOWNSAMPLE), max(1, h // MAP_DOWNSAMPLE))
+        dmap = scene_depth_map(img_T_cam, cam_T_radar, (w, h), size, ground, boxes)
     return Sample(
         frame_id=frame_id, dataset=kind, points=pts, point_features=feats, image=image, image_size=(w, h),
-        cam_T_radar=cam_T_radar, img_T_cam=img_T_cam, boxes=np.asarray(boxes).reshape(-1, 7), names=tuple(names),
-        tags={"lighting": "standard"},
+        cam_T_radar=cam_T_radar, img_T_cam=img_T_cam, boxes=boxes, names=tuple(names),
+        tags={"lighting": "standard"}, depth_map=dmap,
     )
 
 
 def make_batch(cfg: DictConfig, batch_size: int = 1, seed: int = 0, num_points: int = 300,
-               num_boxes: int = 4) -> Batch:
-    """A random but valid batch for ``cfg``, collated exactly as the data pipeline collates real frames."""
+               num_boxes: int = 4, depth_maps: bool | None = None) -> Batch:
+    """A random but valid batch for ``cfg``, collated exactly as the data pipeline collates real frames (depth maps:
+    as :func:`make_sample`)."""
     rng = np.random.default_rng(seed)
-    samples = [make_sample(cfg, rng, num_points, num_boxes, frame_id=str(i).zfill(5)) for i in range(batch_size)]
+    samples = [make_sample(cfg, rng, num_points, num_boxes, frame_id=str(i).zfill(5), depth_map=depth_maps)
+               for i in range(batch_size)]
     with_images = "camera" in cfg.model.modalities
     return Collate(tuple(cfg.dataset.classes), with_images=with_images)(samples)
 
@@ -192,12 +246,14 @@ def make_batch(cfg: DictConfig, batch_size: int = 1, seed: int = 0, num_points: 
 def make_view_transform_input(cfg: DictConfig, in_channels: int = 8, strides=(8, 16, 32), batch_size: int = 2,
                               seed: int = 0, dtype=torch.float32, device="cpu"):
     """Random inputs for a view transform on ``cfg``'s grid: every field filled (features, depth, occupancy,
-    radar points from :func:`make_batch`), leaf tensors with ``requires_grad``."""
+    radar points and the true depth of the scene's depth maps from :func:`make_batch`), leaf tensors with
+    ``requires_grad`` (not the true depth: it is data)."""
     from lxl.build import build_grid
+    from lxl.model import true_depth_levels
     from lxl.view_transform.base import ViewTransformInput
 
     grid = build_grid(cfg)
-    batch = make_batch(cfg, batch_size=batch_size, seed=seed, num_points=400)
+    batch = make_batch(cfg, batch_size=batch_size, seed=seed, num_points=400, depth_maps=True)
     h, w = batch.images.shape[-2:] if batch.images is not None else _padded(config_image_size(cfg))
     g = torch.Generator().manual_seed(seed)
     feats, depth = [], []
@@ -218,6 +274,9 @@ def make_view_transform_input(cfg: DictConfig, in_channels: int = 8, strides=(8,
         depth=tuple(torch.softmax(lg, dim=2) for lg in logits), depth_logits=tuple(logits),
         radar_occupancy=leaf(occ), radar_points=batch.points.to(device=device, dtype=dtype),
         radar_points_mask=batch.points_mask.to(device), point_features=batch.point_features,
+        true_depth=tuple(t.to(device=device, dtype=dtype) for t in true_depth_levels(
+            batch.depth_maps, batch.depth_map_sizes, batch.image_sizes, (int(h), int(w)),
+            [tuple(f.shape[-2:]) for f in feats], grid)),
     ), grid
 
 
@@ -239,9 +298,9 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
     the keyword arguments against the constructor; the declared ``compress`` (a :class:`HeightCompression` with
     ``out_channels``, or None) and ``impls`` (``impl`` is one of them, and every other implementation gives the
     same numbers in float64); output shape ``(B, out_channels, Y, X)`` and channels; finiteness; gradients reaching
-    every declared differentiable input (image features, depth, radar occupancy) and radar points changing the
-    result when declared; independence across batch items (eval mode); a frame with zero radar points; dtype and
-    device following the inputs (float64 here; CUDA too when available).
+    every declared differentiable input (image features, depth, radar occupancy) and radar points and the true depth
+    changing the result when declared; independence across batch items (eval mode); a frame with zero radar points;
+    dtype and device following the inputs (float64 here; CUDA too when available).
 
     Args:
         plugin_kwargs: the plugin's options: a dict or a ``view_transform`` config node (its ``name`` is dropped).
@@ -254,6 +313,7 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
         IMAGE_FEATS,
         RADAR_OCCUPANCY,
         RADAR_POINTS,
+        TRUE_DEPTH,
         HeightCompression,
         ViewTransform,
         plugin_options,
@@ -317,6 +377,10 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
             diff = (changed.bev - ref.bev).abs().max() + sum(
                 (changed.aux_losses[k] - ref.aux_losses[k]).abs() for k in ref.aux_losses)
             assert diff > 0, f"{name}: declares 'radar_points' but moving the points changes nothing"
+        if TRUE_DEPTH in needs:  # every true depth one bin farther
+            farther = vt(dataclasses.replace(x, true_depth=tuple(t.roll(1, dims=2) for t in x.true_depth)))
+            assert (farther.bev - ref.bev).abs().max() > 0, (
+                f"{name}: declares 'true_depth' but changing the true depth changes nothing")
         # batch independence: perturb frame 1 everywhere, frame 0 must not change
         def perturb(t):
             if t is None or not torch.is_floating_point(t):
@@ -329,7 +393,9 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
             x, image_feats=tuple(perturb(f) for f in x.image_feats),
             depth=None if x.depth is None else tuple(torch.softmax(perturb(lg), 2) for lg in x.depth_logits),
             radar_occupancy=None if x.radar_occupancy is None else perturb(x.radar_occupancy).clamp(0, 1),
-            radar_points=None if x.radar_points is None else perturb(x.radar_points))
+            radar_points=None if x.radar_points is None else perturb(x.radar_points),
+            true_depth=None if x.true_depth is None else tuple(
+                torch.cat([t[:1], t[1:].roll(3, dims=2)]) for t in x.true_depth))
         torch.testing.assert_close(vt(p).bev[0], ref.bev[0], msg=f"{name}: frame 0 depends on frame 1")
         # a frame with zero radar points
         if x.radar_points_mask is not None:
@@ -370,7 +436,8 @@ def _cast(inp, dtype, device=None):
         depth=None if inp.depth is None else tuple(c(d) for d in inp.depth),
         depth_logits=None if inp.depth_logits is None else tuple(c(d) for d in inp.depth_logits),
         radar_occupancy=c(inp.radar_occupancy), radar_points=c(inp.radar_points),
-        radar_points_mask=c(inp.radar_points_mask))
+        radar_points_mask=c(inp.radar_points_mask),
+        true_depth=None if inp.true_depth is None else tuple(c(t) for t in inp.true_depth))
 
 
 def import_graph(package: str = "lxl") -> dict[str, set[str]]:

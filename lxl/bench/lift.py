@@ -38,14 +38,14 @@ def vt_inputs(cfg, device: torch.device, seed: int = 0):
 
     Features are per level (1, 1, C_I, h_l, w_l), depth probabilities (1, 1, D, h_l, w_l), the occupancy
     (1, Z, Y, X) in [0, 1]; the depth is a softmax of random logits, computed here once (in the model the depth
-    net does it)."""
+    net does it). The batch has a depth map of its scene (``lxl.testing.scene_depth_map``) for :func:`true_depth`."""
     from lxl.build import build_grid
     from lxl.image import ImageEncoder
     from lxl.testing import make_batch
 
     grid = build_grid(cfg)
     strides = tuple(ImageEncoder(**{**cfg.image, "checkpoint": None}).strides)
-    batch = make_batch(cfg, batch_size=1, seed=seed, num_points=RADAR_POINTS_PER_FRAME).to(device)
+    batch = make_batch(cfg, batch_size=1, seed=seed, num_points=RADAR_POINTS_PER_FRAME, depth_maps=True).to(device)
     h, w = batch.images.shape[-2:]
     g = torch.Generator().manual_seed(seed)
     c = image_channels(cfg)
@@ -54,6 +54,15 @@ def vt_inputs(cfg, device: torch.device, seed: int = 0):
              for s in strides]
     occ = torch.rand(1, grid.nz, grid.ny, grid.nx, generator=g).to(device)
     return feats, depth, occ, batch, grid, strides
+
+
+def true_depth(batch, feats, grid) -> tuple[torch.Tensor, ...]:
+    """The one-hot true depth per level of the batch's depth maps, computed once here (in the model
+    ``lxl.model.true_depth_levels`` does it before the view transform, outside the timed lift)."""
+    from lxl.model import true_depth_levels
+
+    return true_depth_levels(batch.depth_maps, batch.depth_map_sizes, batch.image_sizes,
+                             tuple(batch.images.shape[-2:]), [tuple(f.shape[-2:]) for f in feats], grid)
 
 
 def build_plugin(overrides: list[str], name: str, impl: str | None, grid, strides, device: torch.device) -> nn.Module:
@@ -79,14 +88,16 @@ def timed_impls(name: str) -> dict[str, str | None]:
     return dict(zip(("fast", "literal"), impls[:2], strict=False)) if impls else {"fast": None}
 
 
-def _vt_call(vt, feats, depth, occ, batch):
-    """``vt`` on the full input restricted to ``vt.needs`` (the detector's restriction)."""
+def _vt_call(vt, feats, depth, occ, batch, true_depth=None):
+    """``vt`` on the full input restricted to ``vt.needs`` (the detector's restriction); ``true_depth``: per level
+    (:func:`true_depth`), for a plugin that needs it."""
     from lxl.view_transform import ViewTransformInput
 
     inp = ViewTransformInput(
         image_feats=tuple(feats), image_shape=tuple(batch.images.shape[-2:]), img_T_radar=batch.img_T_radar,
         depth=tuple(depth), depth_logits=None, radar_occupancy=occ, radar_points=batch.points,
-        radar_points_mask=batch.points_mask, point_features=batch.point_features)
+        radar_points_mask=batch.points_mask, point_features=batch.point_features,
+        true_depth=None if true_depth is None else tuple(true_depth))
     return vt(inp.restrict(vt.needs))
 
 
@@ -109,6 +120,7 @@ def bench_view_transform(overrides: list[str], name: str, device: str | torch.de
 
     device = torch.device(device)
     feats, depth, occ, batch, grid, strides = vt_inputs(compose(overrides), device)
+    td = true_depth(batch, feats, grid)
     out: dict = {}
     roles = timed_impls(name)
     scope = "lift"
@@ -119,13 +131,13 @@ def bench_view_transform(overrides: list[str], name: str, device: str | torch.de
         with torch.inference_mode():
             sync(device)
             t0 = time.perf_counter()
-            ref = _vt_call(vt, feats, depth, occ, batch)  # first call: builds the look-up table
+            ref = _vt_call(vt, feats, depth, occ, batch, td)  # first call: builds the look-up table
             sync(device)
             first = (time.perf_counter() - t0) * 1e3
             # a fixed random output gradient in the output's memory format (as a conv's backward would return it)
             grad = torch.empty_like(ref.bev, dtype=torch.float32).normal_(generator=seeded_generator(device))
             del ref
-            fwd = time_fn(lambda vt=vt: _vt_call(vt, feats, depth, occ, batch), runs[role], runs["warmup_vt"],
+            fwd = time_fn(lambda vt=vt: _vt_call(vt, feats, depth, occ, batch, td), runs[role], runs["warmup_vt"],
                           device)
         vt = build_plugin(overrides, name, impl, grid, strides, device)
         leaves = [f.clone().requires_grad_(True) for f in feats] + [d.clone().requires_grad_(True) for d in depth]
@@ -135,7 +147,7 @@ def bench_view_transform(overrides: list[str], name: str, device: str | torch.de
         def step(vt=vt, leaves=leaves, occ_leaf=occ_leaf, grad=grad, nl=nl):
             for t in leaves + [occ_leaf]:
                 t.grad = None
-            res = _vt_call(vt, leaves[:nl], leaves[nl:], occ_leaf, batch)
+            res = _vt_call(vt, leaves[:nl], leaves[nl:], occ_leaf, batch, td)
             tensors = [res.bev] + list(res.aux_losses.values())
             grads = [grad if grad.dtype == res.bev.dtype else grad.to(res.bev.dtype)]
             grads += [torch.ones_like(v) for v in res.aux_losses.values()]

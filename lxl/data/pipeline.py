@@ -21,7 +21,7 @@ from lxl.data.transforms import (
     ResizeImage,
     SelectFeatures,
 )
-from lxl.errors import ForeignFolderError
+from lxl.errors import ConfigError, DataFormatError, ForeignFolderError
 
 REAL_DATA_HINT = "for real data use dataset=vod (View-of-Delft) or dataset=tj4d (TJ4DRadSet) with dataset.root=DIR"
 
@@ -99,9 +99,34 @@ def ensure_dataset(cfg: DictConfig, progress: bool = True) -> Path:
     return root
 
 
+def needs_true_depth(cfg: DictConfig) -> bool:
+    """Whether the model reads the true depth: a camera model whose view transform declares ``true_depth`` in its
+    ``needs`` (the one place that asks for the dataset's depth maps)."""
+    from lxl.view_transform import VIEW_TRANSFORMS
+    from lxl.view_transform.base import TRUE_DEPTH
+
+    return "camera" in cfg.model.modalities and TRUE_DEPTH in VIEW_TRANSFORMS.get(cfg.view_transform.name).needs
+
+
 def open_split(cfg: DictConfig, split: str) -> KittiLayoutDataset:
-    return open_dataset(cfg.dataset.root, dataset=cfg.dataset.kind, split=split, radar=cfg.dataset.radar,
-                        images=bool(cfg.dataset.images) and "camera" in cfg.model.modalities)
+    """One split of the configured dataset, with images for a camera model and the depth maps when
+    ``dataset.depth_maps`` asks for them or the view transform needs the true depth (:func:`needs_true_depth`).
+
+    Raises:
+        ConfigError: the view transform needs the true depth and the dataset has no depth maps (real VoD /
+            TJ4DRadSet), naming the view transform and the folder.
+    """
+    needed = needs_true_depth(cfg)
+    try:
+        return open_dataset(cfg.dataset.root, dataset=cfg.dataset.kind, split=split, radar=cfg.dataset.radar,
+                            images=bool(cfg.dataset.images) and "camera" in cfg.model.modalities,
+                            depth_maps=needed or bool(cfg.dataset.get("depth_maps", False)))
+    except DataFormatError as e:
+        if not needed or e.field != "depth maps":
+            raise
+        raise ConfigError(f"view_transform={cfg.view_transform.name}", "a dataset with true depth maps (the plugin "
+                          "needs true_depth; synthetic datasets have them: dataset=vod_synth or tj4d_synth)",
+                          got=f"{e.path}: {e.got}") from None
 
 
 def feature_stats(cfg: DictConfig, progress: bool = False) -> dict:

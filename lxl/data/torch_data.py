@@ -46,7 +46,10 @@ class Collate:
 
     Images stay uint8 (BGR as read) and are padded at the bottom and right to a multiple of ``size_divisor``;
     :func:`normalize_images` turns them into the model input on the model's device. Boxes of names outside
-    ``class_names`` must have been filtered out before (``ClassFilter``); finding one is an error.
+    ``class_names`` must have been filtered out before (``ClassFilter``); finding one is an error. Depth maps
+    (``Sample.depth_map``, loaded when asked for) are collated when the samples have them, zero-padded at the bottom
+    and right to the largest (``Batch.depth_maps`` and ``depth_map_sizes``); a batch mixing frames with and without
+    one is an error.
     """
 
     class_names: tuple[str, ...]
@@ -90,6 +93,7 @@ class Collate:
             for i, s in enumerate(samples):
                 img = torch.from_numpy(np.ascontiguousarray(s.image)).permute(2, 0, 1)  # (H,W,3)->(3,H,W)
                 images[i, 0, :, : img.shape[1], : img.shape[2]] = img
+        depth_maps, depth_map_sizes = collate_depth_maps(samples)
         return Batch(
             frame_ids=tuple(s.frame_id for s in samples),
             points=points,
@@ -104,7 +108,29 @@ class Collate:
             gt_mask=gt_labels >= 0,
             class_names=tuple(self.class_names),
             tags=tuple(dict(s.tags) for s in samples),
+            depth_maps=depth_maps,
+            depth_map_sizes=depth_map_sizes,
         )
+
+
+def collate_depth_maps(samples: Sequence[Sample]) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """``(depth_maps (B, 1, H', W') float32 zero-padded, depth_map_sizes (B, 2) int64 (W', H'))`` of samples that all
+    have a ``depth_map``, ``(None, None)`` when none has."""
+    have = [s.depth_map is not None for s in samples]
+    if not any(have):
+        return None, None
+    if not all(have):
+        missing = [s.frame_id for s, h in zip(samples, have) if not h]
+        raise ValueError(f"frames {missing} have no depth map but others of the batch have one; load the depth maps "
+                         "of every frame or of none")
+    h_max = max(s.depth_map.shape[0] for s in samples)
+    w_max = max(s.depth_map.shape[1] for s in samples)
+    maps = torch.zeros(len(samples), 1, h_max, w_max)
+    for i, s in enumerate(samples):
+        hd, wd = s.depth_map.shape
+        maps[i, 0, :hd, :wd] = torch.from_numpy(np.ascontiguousarray(s.depth_map, dtype=np.float32))
+    sizes = torch.tensor([(s.depth_map.shape[1], s.depth_map.shape[0]) for s in samples], dtype=torch.long)
+    return maps, sizes
 
 
 def normalize_images(

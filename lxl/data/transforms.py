@@ -109,7 +109,8 @@ class RandomFlipY:
 
     Points (y and the TJ4D azimuth ``alpha``), boxes (y, yaw) and the calibration flip together: the new
     ``cam_T_radar = cam_T_radar @ FLIP_Y``, so every flipped point still projects onto the same pixel and the
-    image stays as it is (the mmdet3d ``RandomFlip3D(sync_2d=False)`` behaviour, made geometrically exact).
+    image stays as it is (the mmdet3d ``RandomFlip3D(sync_2d=False)`` behaviour, made geometrically exact). The
+    camera does not move, so a depth map (``Sample.depth_map``: camera depth per image block) stays as it is too.
     """
 
     p: float = 0.5
@@ -127,7 +128,12 @@ class RandomFlipY:
 
 @dataclass(frozen=True)
 class ResizeImage:
-    """Resize the image by ``scale`` (or to ``size = (W, H)``) and scale the intrinsics to match."""
+    """Resize the image by ``scale`` (or to ``size = (W, H)``) and scale the intrinsics to match.
+
+    A depth map (``Sample.depth_map``) is left as it is: its pixel (i, j) stands for the image block
+    ``[j W / W', (j + 1) W / W') x [i H / H', (i + 1) H / H')`` at any image size (W, H), which a resize of the
+    whole image maps onto the same content (``Batch.depth_maps``; after the resize W / W' need not be an integer).
+    """
 
     scale: float | None = None
     size: tuple[int, int] | None = None

@@ -3,8 +3,9 @@
 A view transform lifts perspective-view image features into the shared BEV grid (``lxl.geometry.grid``) and
 compresses the height, producing ``(B, out_channels, Y, X)`` for every plugin, so the rest of the detector is
 untouched by the switch. Each plugin declares in ``needs`` which inputs it uses; the builder creates only the
-modules that provide them (a depth net for ``depth``, the radar occupancy net for ``radar_occupancy``), and
-the detector fills only those fields of :class:`ViewTransformInput`.
+modules that provide them (a depth net for ``depth``, the radar occupancy net for ``radar_occupancy``), the data
+pipeline loads what they need (the dataset's true depth maps for ``true_depth``, binned per level by the detector:
+:func:`lxl.model.true_depth_levels`), and the detector fills only those fields of :class:`ViewTransformInput`.
 
 The declared contract (what the builder, the benchmark and :func:`lxl.testing.check_view_transform` rely on):
 
@@ -53,7 +54,8 @@ IMAGE_FEATS = "image_feats"
 DEPTH = "depth"
 RADAR_OCCUPANCY = "radar_occupancy"
 RADAR_POINTS = "radar_points"
-KNOWN_NEEDS = frozenset({IMAGE_FEATS, DEPTH, RADAR_OCCUPANCY, RADAR_POINTS})
+TRUE_DEPTH = "true_depth"  # the dataset's true depth (an oracle: synthetic datasets only)
+KNOWN_NEEDS = frozenset({IMAGE_FEATS, DEPTH, RADAR_OCCUPANCY, RADAR_POINTS, TRUE_DEPTH})
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,8 @@ class ViewTransformInput:
         radar_points: (B, P, F) radar points (x, y, z in metres, other features normalised), or None.
         radar_points_mask: (B, P) bool, real points.
         point_features: names of the F columns.
+        true_depth: per level (B, N, D, h_l, w_l) the true depth as one-hot depth bins (all-zero where the feature
+            cell has no depth), from the dataset's depth maps (:func:`lxl.model.true_depth_levels`), or None.
     """
 
     image_feats: tuple[torch.Tensor, ...]
@@ -81,6 +85,7 @@ class ViewTransformInput:
     radar_points: torch.Tensor | None = None
     radar_points_mask: torch.Tensor | None = None
     point_features: tuple[str, ...] = ()
+    true_depth: tuple[torch.Tensor, ...] | None = None
 
     def restrict(self, needs: frozenset[str]) -> ViewTransformInput:
         """The same input with every field outside ``needs`` set to None (what a plugin declaring ``needs`` gets:
@@ -93,6 +98,7 @@ class ViewTransformInput:
             radar_occupancy=self.radar_occupancy if RADAR_OCCUPANCY in needs else None,
             radar_points=self.radar_points if keep_points else None,
             radar_points_mask=self.radar_points_mask if keep_points else None,
+            true_depth=self.true_depth if TRUE_DEPTH in needs else None,
         )
 
 
@@ -281,8 +287,9 @@ The image view transforms are plugins of one registry (`lxl.view_transform.VIEW_
 `(B, C, Y, X)` BEV, so the rest of the detector is untouched. A built-in plugin is one module of
 `lxl/view_transform/` plus its `conf/view_transform/<name>.yaml` (the one place of its option values); the package
 finds its modules itself. `needs` are the inputs it reads (the builder creates a depth net for `depth`, the radar
-occupancy net for `radar_occupancy`); `impls` its interchangeable implementations of the same numbers, the
-production one first, the oracles after it (`impl: ...` in the YAML). The contract (`needs`, `impls`,
+occupancy net for `radar_occupancy`; the data pipeline loads the dataset's depth maps for `true_depth`, synthetic
+datasets only); `impls` its interchangeable implementations of the same numbers, the production one first, the
+oracles after it (`impl: ...` in the YAML). The contract (`needs`, `impls`,
 `compress`, channels) is documented in `lxl/view_transform/base.py` and checked by
 `lxl.testing.check_view_transform`.
 

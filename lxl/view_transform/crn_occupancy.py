@@ -184,7 +184,8 @@ class CRNOccupancy(ViewTransform):
 
     needs = frozenset({IMAGE_FEATS, DEPTH, RADAR_POINTS})
     impls = ("fast", "literal")
-    summary = "radar voxelised in the image frustum, 3-D convs -> occupancy, sampled like depth"
+    summary = ("radar voxelised in the image frustum, 3-D convs kept on the (dilated) occupied cells -> occupancy, "
+               "sampled like depth")
     paper = "Sampling / 3D Occupancy Grids (CRN) (Sec. IV-D)"
 
     def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int, frustum_level: int,

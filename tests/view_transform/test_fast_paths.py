@@ -29,8 +29,9 @@ SAMPLING_FAMILY = [n for n in builtin_names() if isinstance(
     getattr(plugin_from_yaml(n, GRID, 4, (8, 16, 32), compose(SMOKE)), "lifter", None), SamplingLift)]
 
 
-def test_the_sampling_family_is_the_five_sampling_plugins():
-    assert SAMPLING_FAMILY == ["crn_occupancy", "depth_sampling", "depth_supervised", "lxl_occupancy", "sampling"]
+def test_the_sampling_family_is_the_six_sampling_plugins():
+    assert SAMPLING_FAMILY == ["crn_occupancy", "depth_sampling", "depth_supervised", "lxl_occupancy", "oracle_depth",
+                               "sampling"]
 
 
 def _max_rel_err(a: torch.Tensor, b: torch.Tensor) -> float:
