@@ -8,7 +8,7 @@ presets:
   paper:                      # the paper's schedule and model on the configured dataset
     experiment: lxl_vod
     overrides: []
-  small:                      # CPU: the README's main job (1 seed on 2 cores: ~22 min for the six paper rows)
+  small:                      # CPU: the README's main job (1 seed on 2 cores: ~22 min for the first six rows)
     experiment: small         # model sizes and the CPU schedule (conf/schedule/cpu.yaml)
     overrides:
       - trainer.checkpoint_every=50
@@ -19,7 +19,8 @@ presets:
       - trainer.max_steps=2
       - trainer.visualise_frames=0
 axes:
-  view_transform: [lss_splat, sampling, depth_supervised, crn_occupancy, lxl_occupancy, depth_sampling]
+  # the paper's five rows, depth_sampling (LXL's F' branch alone) and oracle_depth (its true-depth ceiling)
+  view_transform: [lss_splat, sampling, depth_supervised, crn_occupancy, lxl_occupancy, depth_sampling, oracle_depth]
 # Table rows that are not a value of the row axis: a name and the overrides that make the row, run with the same seeds
 # (so the same data order and point augmentation) in the same multirun.
 extra_rows:
@@ -52,6 +53,9 @@ table:
       paper: {entire_area: [42.33, 49.48, 77.12, 56.31], roi: [72.18, 58.30, 88.31, 72.93]}
     - key: depth_sampling
       labels: [Depth-based sampling, None]   # not a row of the paper's table (its F' branch alone)
+      paper: null
+    - key: oracle_depth                      # sanity row: the true depth instead of the predicted one (a ceiling)
+      labels: [Depth-based sampling, Oracle depth (not in the paper)]
       paper: null
     - key: lxl_r                             # sanity row: no image at all
       labels: [None (LXL-R, radar only; not in the paper), None]

@@ -21,7 +21,7 @@ PY = sys.executable
 
 
 ABLATION_ROWS = ["lss_splat", "sampling", "depth_supervised", "crn_occupancy", "lxl_occupancy", "depth_sampling",
-                 "lxl_r"]
+                 "oracle_depth", "lxl_r"]
 
 
 @pytest.mark.parametrize("name", ["ablation", "vod_main", "tj4d_main"])
