@@ -58,5 +58,5 @@ table:
       labels: [Depth-based sampling, Oracle depth (not in the paper)]
       paper: null
     - key: lxl_r                             # sanity row: no image at all
-      labels: [None (LXL-R, radar only; not in the paper), None]
+      labels: ["None (LXL-R: radar only; not in the paper)", None]
       paper: null

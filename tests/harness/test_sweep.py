@@ -32,6 +32,7 @@ def test_sweep_files_are_complete(name):
     assert rows == list(table_rows(spec))  # one table row per sweep row: the row axis' values, then the extra rows
     assert rows[:len(spec.axes[spec.table.row_key])] == list(spec.axes[spec.table.row_key])
     for r in spec.table.rows:
+        assert len(r.labels) == len(spec.table.row_header), r.key  # one label per header column
         if r.paper:
             for region in spec.table.regions:
                 assert len(r.paper[region]) == len(spec.table.metrics)
@@ -142,7 +143,7 @@ def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
     report = out / "ablation.md"
     text = report.read_text()
     assert "Rows without a finished run" not in text and "runs per row: `lss_splat` 1" in text
-    assert "`lxl_r` 1" in text and "| None (LXL-R, radar only; not in the paper) |" in text
+    assert "`lxl_r` 1" in text and "| None (LXL-R: radar only; not in the paper) | None |" in text
     assert "- **Preset**: `smoke` (experiment `smoke`" in text and str(tmp_path) not in text
     assert (out / "ablation.png").exists()
     # re-running the sweep skips every finished run
