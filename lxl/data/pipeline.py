@@ -74,8 +74,7 @@ def ensure_dataset(cfg: DictConfig, progress: bool = True) -> Path:
         if not root.exists():
             raise FileNotFoundError(f"dataset.root {root}: no such folder (set dataset.root=/path/to/the/dataset)")
         return root
-    scfg = SynthConfig(frames=int(synth.frames), seed=int(synth.seed), format=cfg.dataset.kind,
-                       image_size=tuple(synth.image_size))
+    scfg = SynthConfig.from_node(synth, cfg.dataset.kind)  # every knob of dataset.synth (overrides included)
     real = _real_layout(root) if root.is_dir() and not (root / MANIFEST).exists() else None
     if real is not None:
         raise ForeignFolderError(

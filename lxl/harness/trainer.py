@@ -184,6 +184,11 @@ class Trainer:
         self.scaler = torch.amp.GradScaler("cuda") if (self.autocast == torch.float16 and
                                                        self.device.type == "cuda") else None
         self.state = TrainState()
+        # The model's BEV flips draw from the global RNG; building a model (and its plugin) draws from it too, a
+        # different amount per model. Reseeding here gives every model of one seed the same flips, step for step,
+        # as the data order and point flips already are (they have their own generators): the rows of a sweep
+        # differ by their model only, which is what makes the report's paired differences paired.
+        torch.manual_seed(int(cfg.seed) + self.dist.rank)
 
     def feature_cache(self) -> FeatureCache:
         """The frozen neck outputs of every train and val frame, computed once per (checkpoint, dataset, image

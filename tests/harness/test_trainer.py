@@ -29,3 +29,28 @@ def test_cyclic_beta1_follows_mmcvs_cosine():
 def test_the_paper_config_feeds_the_cycle():
     mc = compose(["experiment=lxl_vod"]).optim.momentum_cycle
     assert mc.enabled and tuple(mc.target_ratio) == pytest.approx((0.85 / 0.95, 1.0)) and mc.step_ratio_up == 0.4
+
+
+class _NoTracker:
+    run_id = None
+
+    def __getattr__(self, name):
+        return lambda *a, **k: None
+
+
+@pytest.mark.parametrize("other", [["view_transform=sampling"], ["view_transform=crn_occupancy"], ["model=lxl_r"]])
+def test_every_model_of_a_seed_draws_the_same_bev_flips(tmp_path, other):
+    """The BEV flip draws from the global RNG; building different models draws different amounts from it. After
+    setup every model of one seed is at the same point of the stream (so the rows of a sweep get the same flips,
+    as they get the same data order), and another seed is elsewhere."""
+    from lxl.harness.runtime import DistInfo
+    from lxl.harness.trainer import Trainer
+
+    def flips(*ov, seed=0):
+        cfg = compose(["experiment=smoke", f"paths.data_dir={tmp_path / 'data'}", f"seed={seed}", *ov])
+        Trainer(cfg, tmp_path / "run", _NoTracker(), DistInfo()).setup()
+        return torch.rand(16)
+
+    ref = flips("view_transform=lxl_occupancy")
+    assert torch.equal(flips(*other), ref)
+    assert not torch.equal(flips(*other, seed=1), ref)
