@@ -2,7 +2,7 @@
 
     lxl-pretrain experiment=small                 # the small preset's encoder (cached: a second call returns at once)
     lxl-pretrain experiment=small pretrain.epochs=12 pretrain.data.frames=800
-    lxl-train experiment=small                    # the small preset sets image.checkpoint=pretrain: made on first use
+    lxl-train experiment=small image.checkpoint=pretrain image.norm_eval=true   # frozen, as LXL; made on first use
 
 LXL initialises its image backbone and neck from mmdetection's COCO YOLOX-S and freezes them (``docs/model.md`` §2).
 No COCO weights can be downloaded here, so this app emulates that step: it trains the *same* CSPDarknet + YOLOXPAFPN
