@@ -12,6 +12,7 @@ from lxl.harness.steps import fit_train_split
 def test_small_preset_overfits_a_few_frames(tmp_path):
     cfg = compose([
         "experiment=small", f"paths.data_dir={tmp_path}", "dataset.synth.frames=8", "dataset.synth.seed=1",
+        "dataset.synth.sequence_frames=1",  # 8 independent frames (one clip would repeat the same few objects)
         "dataset.val_split=train", "model.bev_flip_prob=0", "model.point_flip_prob=0",
     ])
     # AdamW lr 2e-3, batch 2, clip 10; whole epochs until at least 200 steps (3 batches an epoch: 201)
