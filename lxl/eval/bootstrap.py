@@ -42,7 +42,7 @@ import numpy as np
 from lxl.data.kitti import KittiLabels
 from lxl.errors import DataFormatError
 from lxl.eval import metric_names as mn
-from lxl.eval.core import N_SAMPLE_PTS, NO_DETECTION, ObjectSet, SparseOverlaps, compute_overlaps
+from lxl.eval.core import N_SAMPLE_PTS, NO_DETECTION, ObjectSet, SparseOverlaps, compute_overlaps, frame_tables
 from lxl.eval.protocols import Region, distance_regions, flags, get_protocol, official_regions
 
 SUPPORTED_METRICS = mn.BOX_METRICS + mn.EXACT_BOX_METRICS
@@ -183,10 +183,6 @@ def threshold_positions(num_gt: np.ndarray, n_scores: np.ndarray) -> np.ndarray:
     return pos[:, :N_SAMPLE_PTS]
 
 
-def _rank_in_frame(frame: np.ndarray) -> np.ndarray:
-    return np.arange(len(frame)) - np.searchsorted(frame, frame, side="left")
-
-
 def frame_matches(objs: ObjectSet, overlaps: SparseOverlaps, ign_gt: np.ndarray, ign_dt: np.ndarray,
                   min_overlap: float) -> ClassMatches:
     """Both passes of :func:`lxl.eval.core.compute_curve`, per frame, for one class, region and metric.
@@ -195,24 +191,8 @@ def frame_matches(objs: ObjectSet, overlaps: SparseOverlaps, ign_gt: np.ndarray,
     """
     nf = objs.n_frames
     num_valid = np.bincount(objs.gt_frame[ign_gt == 0], minlength=nf).astype(np.int64)
-    gi = np.flatnonzero(ign_gt != -1)
-    di = np.flatnonzero(ign_dt != -1)
-    g_rank, d_rank = _rank_in_frame(objs.gt_frame[gi]), _rank_in_frame(objs.dt_frame[di])
-    n_g = int(g_rank.max()) + 1 if gi.size else 0
-    n_d = int(d_rank.max()) + 1 if di.size else 0
-    gflag = np.full((nf, n_g), -1, np.int8)
-    gflag[objs.gt_frame[gi], g_rank] = ign_gt[gi]
-    dflag = np.full((nf, n_d), -1, np.int8)
-    dflag[objs.dt_frame[di], d_rank] = ign_dt[di]
-    score = np.full((nf, n_d), -np.inf)
-    score[objs.dt_frame[di], d_rank] = objs.dt_score[di]
-    g_pos = np.full(len(ign_gt), -1, np.int64)
-    g_pos[gi] = g_rank
-    d_pos = np.full(len(ign_dt), -1, np.int64)
-    d_pos[di] = d_rank
-    keep = (g_pos[overlaps.gt] >= 0) & (d_pos[overlaps.dt] >= 0)
-    ov = np.zeros((n_g, nf, n_d))
-    ov[g_pos[overlaps.gt[keep]], objs.dt_frame[overlaps.dt[keep]], d_pos[overlaps.dt[keep]]] = overlaps.value[keep]
+    gflag, dflag, score, ov, *_ = frame_tables(objs, overlaps, ign_gt, ign_dt)  # as compute_curve
+    n_g, n_d = gflag.shape[1], dflag.shape[1]
     real_d = dflag != -1
     empty = np.zeros(0, np.int64)
 

@@ -358,6 +358,37 @@ def _rank_in_frame(frame: np.ndarray) -> np.ndarray:
     return np.arange(len(frame)) - np.searchsorted(frame, frame, side="left")
 
 
+def frame_tables(objs: ObjectSet, overlaps: SparseOverlaps, ign_gt: np.ndarray, ign_dt: np.ndarray):
+    """The relevant (non -1) objects of each frame, compressed and padded, keeping file order (shared by
+    :func:`compute_curve` and the bootstrap's per-frame matching, ``lxl.eval.bootstrap.frame_matches``).
+
+    Returns:
+        gflag (F, Gc) int8 the GT flags (-1 = padding), dflag (F, Dc) int8 the detections' flags, score (F, Dc)
+        float64 (-inf padding), ov (Gc, F, Dc) float64 the dense overlaps of the relevant pairs (ov[g] contiguous),
+        then gi (Gr,) / di (Dr,) the relevant objects' indices and g_rank / d_rank their column in their frame.
+    """
+    nf = objs.n_frames
+    gi = np.flatnonzero(ign_gt != -1)
+    di = np.flatnonzero(ign_dt != -1)
+    g_rank, d_rank = _rank_in_frame(objs.gt_frame[gi]), _rank_in_frame(objs.dt_frame[di])
+    n_g = int(g_rank.max()) + 1 if gi.size else 0
+    n_d = int(d_rank.max()) + 1 if di.size else 0
+    gflag = np.full((nf, n_g), -1, np.int8)  # (F, Gc) padded with -1
+    gflag[objs.gt_frame[gi], g_rank] = ign_gt[gi]
+    dflag = np.full((nf, n_d), -1, np.int8)  # (F, Dc)
+    dflag[objs.dt_frame[di], d_rank] = ign_dt[di]
+    score = np.full((nf, n_d), -np.inf)
+    score[objs.dt_frame[di], d_rank] = objs.dt_score[di]
+    g_pos = np.full(len(ign_gt), -1, np.int64)
+    g_pos[gi] = g_rank
+    d_pos = np.full(len(ign_dt), -1, np.int64)
+    d_pos[di] = d_rank
+    keep = (g_pos[overlaps.gt] >= 0) & (d_pos[overlaps.dt] >= 0)
+    ov = np.zeros((n_g, nf, n_d))  # (Gc, F, Dc) dense overlaps of the relevant pairs, ov[g] contiguous
+    ov[g_pos[overlaps.gt[keep]], objs.dt_frame[overlaps.dt[keep]], d_pos[overlaps.dt[keep]]] = overlaps.value[keep]
+    return gflag, dflag, score, ov, gi, di, g_rank, d_rank
+
+
 def compute_curve(
     objs: ObjectSet,
     overlaps: SparseOverlaps,
@@ -380,25 +411,8 @@ def compute_curve(
     """
     nf = objs.n_frames
     num_valid = int(np.count_nonzero(ign_gt == 0))
-    # --- compress to the relevant (non -1) objects of each frame, keeping file order -----------------------
-    gi = np.flatnonzero(ign_gt != -1)
-    di = np.flatnonzero(ign_dt != -1)
-    g_rank, d_rank = _rank_in_frame(objs.gt_frame[gi]), _rank_in_frame(objs.dt_frame[di])
-    n_g = int(g_rank.max()) + 1 if gi.size else 0
-    n_d = int(d_rank.max()) + 1 if di.size else 0
-    gflag = np.full((nf, n_g), -1, np.int8)  # (F, Gc) padded with -1
-    gflag[objs.gt_frame[gi], g_rank] = ign_gt[gi]
-    dflag = np.full((nf, n_d), -1, np.int8)  # (F, Dc)
-    dflag[objs.dt_frame[di], d_rank] = ign_dt[di]
-    score = np.full((nf, n_d), -np.inf)
-    score[objs.dt_frame[di], d_rank] = objs.dt_score[di]
-    g_pos = np.full(len(ign_gt), -1, np.int64)
-    g_pos[gi] = g_rank
-    d_pos = np.full(len(ign_dt), -1, np.int64)
-    d_pos[di] = d_rank
-    keep = (g_pos[overlaps.gt] >= 0) & (d_pos[overlaps.dt] >= 0)
-    ov = np.zeros((n_g, nf, n_d))  # (Gc, F, Dc) dense overlaps of the relevant pairs, ov[g] contiguous
-    ov[g_pos[overlaps.gt[keep]], objs.dt_frame[overlaps.dt[keep]], d_pos[overlaps.dt[keep]]] = overlaps.value[keep]
+    gflag, dflag, score, ov, gi, di, g_rank, d_rank = frame_tables(objs, overlaps, ign_gt, ign_dt)
+    n_g, n_d = gflag.shape[1], dflag.shape[1]
     real_d = dflag != -1
 
     # --- pass 1: TP scores -------------------------------------------------------------------------------
