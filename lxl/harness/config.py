@@ -15,6 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from lxl.errors import ConfigError  # noqa: F401  (re-exported: the harness raises it)
 from lxl.harness import schema
+from lxl.image.pretrained import PRETRAIN
 
 # Keys that do not change what a run computes: excluded from the config hash used to skip finished runs.
 NON_SEMANTIC_KEYS = ("paths", "hydra", "resume", "tracking", "run_name")
@@ -225,7 +226,8 @@ def check_run_config(cfg: DictConfig) -> None:
     if tc.precision == "fp16" and dev == "cpu":
         raise ConfigError("trainer.precision", "fp32 or bf16 on the CPU (fp16 autocast is GPU-only)", "fp16")
     ckpt = cfg.image.get("checkpoint")
-    if ckpt is not None and not Path(str(ckpt)).expanduser().is_file():
+    # image.checkpoint=pretrain names the lxl-pretrain file, made when the run starts (lxl.harness.pretrain)
+    if ckpt is not None and ckpt != PRETRAIN and not Path(str(ckpt)).expanduser().is_file():
         raise ConfigError("image.checkpoint", "a local YOLOX checkpoint file (nothing is downloaded)", str(ckpt))
     root = cfg.dataset.get("root")
     if cfg.dataset.get("synth") is None and not Path(str(root)).is_dir():
