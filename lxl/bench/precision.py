@@ -44,8 +44,9 @@ class PrecisionTolerance:
 
 
 # The precision check's data: a synthetic VoD-layout set whose train split (75% of the frames) holds >= 200 valid
-# GT objects of every class in the entire annotated area (seed 1, 600 frames: 417 cars, 200 pedestrians and 219
-# cyclists in 450 frames), rendered directly at the small preset's network input size (484x304, image_scale 1).
+# GT objects of every class in the entire annotated area (seed 1, 600 independent frames, i.e. one frame per clip:
+# 414 cars, 214 pedestrians and 227 cyclists in 450 frames; clips of 10 frames would show the same objects again
+# and give 160 pedestrians), rendered directly at the small preset's network input size (484x304, image_scale 1).
 PRECISION_CHECK_DATA = {"frames": 600, "seed": 1, "image_size": (484, 304)}
 
 
@@ -59,13 +60,15 @@ def precision_check_config(data_dir: Path, preset: str = "small", frames: int = 
     base = compose([f"experiment={preset}"])
     scale = float(base.dataset.get("image_scale", 1.0))
     w, h = (int(round(v * scale)) for v in base.dataset.synth.image_size)
-    if image_size is None:
-        image_size, scale = (w, h), 1.0
+    if image_size is None:  # the preset's input size, a multiple of the depth maps' downsampling
+        dd = int(base.dataset.synth.depth_downsample)
+        image_size, scale = (dd * round(w / dd), dd * round(h / dd)), 1.0
     else:
         scale = w / image_size[0]
     return compose([f"experiment={preset}", f"paths.data_dir={data_dir}", f"dataset.synth.frames={frames}",
                     f"dataset.synth.seed={seed}", f"dataset.synth.image_size=[{image_size[0]},{image_size[1]}]",
-                    f"dataset.image_scale={scale}", "dataset.val_split=train", "model.bev_flip_prob=0",
+                    f"dataset.image_scale={scale}", "dataset.synth.sequence_frames=1", "dataset.val_split=train",
+                    "model.bev_flip_prob=0",
                     "model.point_flip_prob=0"])
 
 
