@@ -150,6 +150,29 @@ def evaluate(
     )
 
 
+
+def evaluated_frames(gt: Mapping, pred: Mapping, frames: Sequence[str] | None = None):
+    """The frames the official tool evaluates: the predicted ones (those of ``frames`` if given), sorted, each
+    with a ground-truth entry and scored detections. Returns ``(gt, pred, frame_ids)`` with string keys.
+
+    Raises:
+        DataFormatError: a predicted frame without ground truth, or a detection without a score.
+    """
+    pred_ids = sorted(str(k) for k in pred)
+    if frames is not None:
+        listed = {str(f) for f in frames}
+        pred_ids = [f for f in pred_ids if f in listed]
+    pred = {str(k): v for k, v in pred.items()}
+    gt = {str(k): v for k, v in gt.items()}
+    for fid in pred_ids:
+        if fid not in gt:
+            raise DataFormatError("ground truth", f"frame {fid}", "a ground-truth entry for every predicted frame",
+                                  "missing")
+        if len(pred[fid]) and pred[fid].score is None:
+            raise DataFormatError("predictions", f"frame {fid} score", "a score for every detection", "none")
+    return gt, pred, pred_ids
+
+
 def evaluate_labels(
     gt: Mapping[str, KittiLabels],
     pred: Mapping[str, KittiLabels],
@@ -174,19 +197,8 @@ def evaluate_labels(
     arguments as :func:`evaluate`.
     """
     proto = get_protocol(protocol)
-    pred_ids = sorted(str(k) for k in pred)
-    n_pred = len(pred_ids)
-    if frames is not None:
-        listed = {str(f) for f in frames}
-        pred_ids = [f for f in pred_ids if f in listed]
-    pred = {str(k): v for k, v in pred.items()}
-    gt = {str(k): v for k, v in gt.items()}
-    for fid in pred_ids:
-        if fid not in gt:
-            raise DataFormatError("ground truth", f"frame {fid}", "a ground-truth entry for every predicted frame",
-                                  "missing")
-        if len(pred[fid]) and pred[fid].score is None:
-            raise DataFormatError("predictions", f"frame {fid} score", "a score for every detection", "none")
+    n_pred = len(pred)
+    gt, pred, pred_ids = evaluated_frames(gt, pred, frames)
     expected = [str(f) for f in frames] if frames is not None else sorted(gt)
     return _evaluate(
         gt, pred, pred_ids, expected, proto, recall_points, distance_bins, tags, tag_key, strict,

@@ -385,7 +385,7 @@ def match_tables(
     names of the protocol (default its official ones) or :class:`lxl.eval.protocols.Region` objects built for
     these frames; ``metrics`` are box metrics (``3d``, ``bev``, ``3d_exact``, ``bev_exact``).
     """
-    from lxl.eval.api import _resolve_ap, _resolve_classes
+    from lxl.eval.api import _resolve_ap, _resolve_classes, evaluated_frames
 
     proto = get_protocol(protocol)
     bad = [m for m in metrics if m not in SUPPORTED_METRICS]
@@ -393,18 +393,7 @@ def match_tables(
         raise ValueError(f"metrics: expected some of {list(SUPPORTED_METRICS)}, got {list(metrics)}")
     cls_names = _resolve_classes(proto, classes)
     ap_name = _resolve_ap(proto, recall_points)
-    frame_ids = sorted(str(k) for k in pred)
-    if frames is not None:
-        listed = {str(f) for f in frames}
-        frame_ids = [f for f in frame_ids if f in listed]
-    pred = {str(k): v for k, v in pred.items()}
-    gt = {str(k): v for k, v in gt.items()}
-    for fid in frame_ids:
-        if fid not in gt:
-            raise DataFormatError("ground truth", f"frame {fid}", "a ground-truth entry for every predicted frame",
-                                  "missing")
-        if len(pred[fid]) and pred[fid].score is None:
-            raise DataFormatError("predictions", f"frame {fid} score", "a score for every detection", "none")
+    gt, pred, frame_ids = evaluated_frames(gt, pred, frames)  # as the official evaluation selects them
     if not frame_ids:
         raise DataFormatError("predictions", "frames", "at least one evaluated frame", "none")
     regs = _resolve_regions(proto, regions)
