@@ -400,7 +400,7 @@ class _Gather(torch.autograd.Function):
         need = [ctx.needs_input_grad[2 + k] for k in range(len(ctx.scale_shapes))]
         grads: list[torch.Tensor | None] = [None] * len(need)
         if any(need):
-            with torch.autocast(grad.device.type, enabled=False):  # einsum would follow an enclosing autocast
+            with torch.autocast(grad.device.type, enabled=False):  # keep the dot products out of an enclosing autocast
                 grads = _scale_grads(lut, table, grad, ctx.scale_shapes, need)
         return (grad_table, None, *grads)
 
@@ -428,14 +428,14 @@ def _scale_grads(lut: LiftLUT, table: torch.Tensor, grad: torch.Tensor, shapes, 
         # S_l: (Q, C) bilinear sample of level l at every voxel in view (one level at a time in memory)
         s_l = F.embedding_bag(lut.feat_index[:, lvl], table, mode="sum", per_sample_weights=bil[:, lvl])
         for k in levelwise:
-            dots[k].append(torch.einsum("qc,qc->q", g[k], s_l))  # d/dP_l = <g_k, S_l>
+            dots[k].append(torch.linalg.vecdot(g[k], s_l, dim=1))  # d/dP_l = <g_k, S_l>
         if voxelwise:
             plain = s_l if plain is None else plain.add_(s_l)  # (Q, C) sum_l S_l
     out: list[torch.Tensor | None] = [None] * len(need)
     for k in levelwise:
         out[k] = torch.stack(dots[k], dim=1)  # (Q, L)
     for k in voxelwise:
-        out[k] = torch.einsum("qc,qc->q", g[k], plain)[:, None]  # d/dO = <g_k, sum_l S_l>, (Q, 1)
+        out[k] = torch.linalg.vecdot(g[k], plain, dim=1)[:, None]  # d/dO = <g_k, sum_l S_l>, (Q, 1)
     return out
 
 
