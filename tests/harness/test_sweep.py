@@ -2,6 +2,8 @@
 skips what finished. The table's rows (values of the row axis and extra rows such as LXL-R) are options of a
 generated config group, each composing the config its overrides give on the command line."""
 
+import json
+import re
 import shlex
 import subprocess
 import sys
@@ -84,8 +86,10 @@ def test_a_generated_row_composes_the_config_of_its_overrides(tmp_path, experime
     ("{r: ['seed=0,1']}", "extra_rows.r: 'seed=0,1': expected key=value"),
 ])
 def test_bad_extra_rows_are_named(tmp_path, extra, message):
-    text = (ROOT / "sweeps" / "ablation.yaml").read_text().replace("extra_rows:\n  lxl_r: [model=lxl_r]",
-                                                                   f"extra_rows: {extra}\n")
+    # the file's extra_rows block (its comment lines and the lxl_r row, whatever that row's overrides) -> `extra`
+    text, found = re.subn(r"^extra_rows:\n(?:  #.*\n)*  lxl_r: .*\n", lambda _: f"extra_rows: {extra}\n",
+                          (ROOT / "sweeps" / "ablation.yaml").read_text(), count=1, flags=re.MULTILINE)
+    assert found == 1
     bad = tmp_path / "ablation.yaml"
     bad.write_text(text)
     with pytest.raises(SweepFileError) as e:
@@ -108,47 +112,129 @@ def test_bad_sweep_file(tmp_path, capsys):
     assert "field 'axes': expected it in the sweep file" in capsys.readouterr().err
 
 
+def tiny_pretraining_conf(folder: Path) -> Path:
+    """A copy of ``conf/`` whose ``conf/pretrain.yaml`` recipe is tiny (8 frames: 6 trained on, 2 held out; one
+    epoch of 2 steps): a training config has no ``pretrain`` key, so the recipe that ``image.checkpoint=pretrain``
+    uses is changed where it lives (``$LXL_CONF_DIR``), never on the sweep's command line."""
+    import shutil
+
+    from omegaconf import OmegaConf
+
+    from lxl.api import config_dir
+
+    conf = folder / "conf"
+    shutil.copytree(config_dir(), conf)
+    recipe = OmegaConf.load(conf / "pretrain.yaml")
+    p = recipe.pretrain
+    p.data.frames, p.epochs, p.batch_size, p.warmup_steps, p.progress = 8, 1, 3, 1, False
+    OmegaConf.save(recipe, conf / "pretrain.yaml")
+    return conf
+
+
+def check_report_json(doc: dict, spec, camera_encoder: str) -> None:
+    """``lxl-report``'s JSON of the 2-seed smoke sweep: every row with both seeds and every cell over both; every
+    row paired with each reference on every difference metric; the bootstrap's settings; the encoder of each row."""
+    import math
+
+    from lxl.eval.metric_names import primary_region
+    from lxl.report.tables import difference_metrics
+
+    rows = {r["key"]: r for r in doc["rows"]}
+    assert list(rows) == ABLATION_ROWS
+    cells = {f"{region}/{m}" for region in spec.table.regions for m in spec.table.metrics}
+    for key, row in rows.items():
+        assert row["seeds"] == [0, 1] and len(row["runs"]) == 2, key
+        assert cells <= set(row["metrics"]), key
+        for metric, c in row["metrics"].items():
+            assert set(c) == {"mean", "ci95", "n"} and c["n"] == 2, (key, metric, c)
+            assert math.isfinite(c["mean"]) and math.isfinite(c["ci95"]) and c["ci95"] >= 0, (key, metric, c)
+        # where the image encoder came from: the lxl-pretrain file (frozen, BN frozen), none for LXL-R
+        want = "none (radar-only model)" if key == "lxl_r" else camera_encoder
+        assert row["image_encoder"] == doc["image_encoder"][key] == want, key
+    refs = [str(r) for r in spec.table.references]
+    assert doc["references"] == refs == ["depth_sampling", "sampling"]
+    metrics = difference_metrics(spec, primary_region("vod"))
+    assert metrics == ["entire_area/mAP_3d", "roi/mAP_3d"]
+    diffs = {(d["row"], d["reference"], d["metric"]): d for d in doc["differences"]}
+    assert len(diffs) == len(doc["differences"])  # one entry per (row, reference, metric)
+    assert set(diffs) == {(row, ref, m) for ref in refs for row in ABLATION_ROWS if row != ref for m in metrics}
+    for key, d in diffs.items():
+        lo, hi = d["ci95"]
+        assert lo - 1e-9 <= d["delta"] <= hi + 1e-9 and 0 <= d["p_improvement"] <= 1, (key, d)
+        assert d["seeds"] == [0, 1] and d["ci_excludes_zero"] == (lo > 0 or hi < 0), (key, d)
+    boot = doc["bootstrap"]
+    assert boot["computed"] and boot["unit"] in ("sequence", "frame") and boot["resamples"] >= 1000, boot
+    assert isinstance(boot["seed"], int) and boot["seconds"] >= 0, boot
+
+
 @pytest.mark.slow
 def test_smoke_pipeline_end_to_end(tmp_path, smoke_data, lxl_env):
+    """The whole path at the smoke preset with 2 seeds and the small preset's image branch (the lxl-pretrain
+    encoder, frozen with its BatchNorm statistics, its neck outputs read from the feature cache): lxl-sweep makes
+    the pretrained file once, every row x seed trains, lxl-report writes the table and its JSON, and re-running
+    the sweep skips every finished run. Every cache lives in tmp_path (``paths.cache_dir``), none in ~/.cache."""
     out = tmp_path / "ablation"
     root = tmp_path / "outputs"  # paths.root: the store every command shares (default ./outputs/mlflow.db)
-    cmd = [PY, "-m", "lxl.harness.sweep", str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "smoke", "--seeds", "1",
+    cache = tmp_path / "cache"  # paths.cache_dir: the feature statistics, the pretrained file, the feature cache
+    env = {**lxl_env, "LXL_CONF_DIR": str(tiny_pretraining_conf(tmp_path))}
+    image = ["image.checkpoint=pretrain", "image.norm_eval=true", "trainer.feature_cache=fp16"]
+    cmd = [PY, "-m", "lxl.harness.sweep", str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "smoke", "--seeds", "2",
            "--launcher", "joblib", "--jobs", "2", "--output", str(out), f"paths.data_dir={smoke_data}",
-           f"paths.root={root}"]
-    p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)
+           f"paths.root={root}", f"paths.cache_dir={cache}", *image]
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=1800)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    n = len(ABLATION_ROWS)
-    assert f"runs by status: {{'FINISHED': {n}}};" in p.stdout  # the children (every row), not the parent
+    n = 2 * len(ABLATION_ROWS)
+    assert f"runs by status: {{'FINISHED': {n}}};" in p.stdout  # the children (every row x seed), not the parent
     assert (root / "mlflow.db").is_file() and (out / "runs").is_dir()  # the shared store; the jobs under --output
-    assert sorted(d.name for d in (out / "runs").iterdir() if d.is_dir()) == sorted(f"{r}-s0" for r in ABLATION_ROWS)
+    assert sorted(d.name for d in (out / "runs").iterdir() if d.is_dir()) == \
+        sorted(f"{r}-s{s}" for r in ABLATION_ROWS for s in (0, 1))
     assert not (out / "mlflow.db").exists()
+    # the pretrained file, made once by the sweep before its jobs, and one feature cache entry all camera runs read
+    made = list((cache / "pretrain").glob("*/yolox.pth"))
+    assert len(made) == 1, made
+    held_out = json.loads((made[0].parent / "meta.json").read_text())["lxl_pretrain"]["dataset"]
+    assert held_out["train_frames"] == 6 and held_out["val_frames"] == 2  # the tiny recipe; scored on 2 frames
+    features = [d for d in (cache / "features").iterdir() if d.is_dir()]
+    assert len(features) == 1 and (features[0] / "meta.json").is_file(), features
     uri = f"sqlite:///{root}/mlflow.db"
     runs = runs_of_experiment(uri, "ablation")
     children = [r for r in runs if "sweep_parent" not in r.data.tags]
     parents = [r for r in runs if "sweep_parent" in r.data.tags]
     assert len(parents) == 1 and parents[0].info.status == "FINISHED"
-    assert sorted(r.data.params[f"choice/{ROW_GROUP}"] for r in children) == sorted(ABLATION_ROWS)
-    lxl_r = next(r for r in children if r.data.params[f"choice/{ROW_GROUP}"] == "lxl_r")
-    assert lxl_r.data.params["model.name"] == "lxl_r" and lxl_r.data.params["choice/experiment"] == "smoke"
+    assert sorted((r.data.params[f"choice/{ROW_GROUP}"], r.data.params["seed"]) for r in children) == \
+        sorted((row, str(s)) for row in ABLATION_ROWS for s in (0, 1))
+    lxl_r = [r for r in children if r.data.params[f"choice/{ROW_GROUP}"] == "lxl_r"]
+    assert all(r.data.params["model.name"] == "lxl_r" and r.data.params["choice/experiment"] == "smoke" for r in lxl_r)
     assert all(r.info.status == "FINISHED" for r in children)
     assert all(r.data.tags["mlflow.parentRunId"] == parents[0].info.run_id for r in children)
+    camera = [r for r in children if r not in lxl_r]
+    assert all(r.data.tags["image_checkpoint"] == str(made[0].resolve()) for r in camera)  # the file, by its path
+    assert all(r.data.params["image.checkpoint"] == "pretrain" for r in camera)
+    encoder = camera[0].data.tags["image_encoder"]
+    assert encoder.startswith("lxl-pretrain synthetic 2-D (seed 1000, 8 frames") and encoder.endswith(
+        "frozen, BN frozen"), encoder
+    assert all(r.data.tags["image_encoder"] == encoder for r in camera)
     assert "entire_area mAP_3d: " in p.stdout  # the VoD headline number of each run
     # the report command it prints works as printed: the runs' preset, the report in the sweep's output folder
     hint = next(line for line in p.stdout.splitlines() if line.startswith("lxl-sweep: report: lxl-report "))
     args = shlex.split(hint.removeprefix("lxl-sweep: report: "))
     assert args[1:4] == [str(ROOT / "sweeps" / "ablation.yaml"), "--preset", "smoke"]
     assert "--output" in args and args[-2] == "--report" and args[args.index("--tracking-uri") + 1] == uri
-    p = subprocess.run([PY, "-m", "lxl.report.cli", *args[1:]], env=lxl_env, capture_output=True, text=True)
+    p = subprocess.run([PY, "-m", "lxl.report.cli", *args[1:]], env=env, capture_output=True, text=True,
+                       timeout=600)
     assert p.returncode == 0, p.stderr
     report = out / "ablation.md"
     text = report.read_text()
-    assert "Rows without a finished run" not in text and "runs per row: `lss_splat` 1" in text
-    assert "`lxl_r` 1" in text and "| None (LXL-R: radar only; not in the paper) | None |" in text
+    assert "Rows without a finished run" not in text and "runs per row: `lss_splat` 2" in text
+    assert "`lxl_r` 2" in text and "| None (LXL-R: radar only; not in the paper) | None |" in text
+    assert "- **Seeds**: 2 (0, 1)" in text
     assert "- **Preset**: `smoke` (experiment `smoke`" in text and str(tmp_path) not in text
     assert (out / "ablation.png").exists()
+    check_report_json(json.loads((out / "ablation.json").read_text()), load_sweep(ROOT / "sweeps" / "ablation.yaml"),
+                      encoder)
     # re-running the sweep skips every finished run
-    p = subprocess.run(cmd, env=lxl_env, capture_output=True, text=True, timeout=1200)
-    assert p.returncode == 0
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=1200)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert len([r for r in runs_of_experiment(uri, "ablation") if "sweep_parent" not in r.data.tags]) == n
     assert (p.stdout + p.stderr).count("skipping: run") == n
 
