@@ -9,7 +9,8 @@ never assumed: ``--preset`` picks the runs of one preset of the sweep file; with
 preset. A table never mixes presets or datasets. Cells are the mean over seeds with its 95 % t-interval; with
 ``table.references`` in the sweep file, every other row's paired difference to each reference gets a cluster
 bootstrap interval computed from the runs' prediction files (docs/statistics.md). Writes ``<output>/<sweep>.md``
-(or ``--report``), a PNG plot and the numbers as JSON next to it, atomically; an existing file outside the output
+(or ``--report``), a PNG plot, the learning curve of the runs validated more than once (``<report>_learning.png``)
+and the numbers as JSON next to it, atomically; an existing file outside the output
 folder, or one tracked by git (e.g. a committed ``reports/<sweep>.md``), is replaced only with ``--overwrite``.
 """
 
@@ -29,6 +30,7 @@ from lxl.eval.metric_names import AP_FORMULAS, R11, R40, TJ4D_AP, primary_region
 from lxl.harness.config import default_tracking_uri
 from lxl.harness.sweep_file import SweepFileError, default_output, default_report, load_sweep, preset_of, run_in
 from lxl.io import write_json_atomic, write_text_atomic
+from lxl.report.learning import LEARNING_SUFFIX, collect_curves, mlflow_history, plot_learning
 from lxl.report.runs import ReportError, RunIdentity, display_path, select_runs
 from lxl.report.tables import Book, RunRecord, difference_metrics, records_from_runs, render_report, report_json
 
@@ -215,7 +217,8 @@ def main(argv: list[str] | None = None) -> int:
         report = args.report or default_report(output, stem)
         plot_path = report.with_suffix(".png")
         json_path = report.with_suffix(".json")
-        check_writable([report, plot_path, json_path], output, args.overwrite)
+        learning_path = report.with_name(report.stem + LEARNING_SUFFIX + ".png")
+        check_writable([report, plot_path, json_path, learning_path], output, args.overwrite)
         refs = check_references(spec, display_path(args.sweep))
         if args.resamples < 0:
             raise ReportError(f"--resamples {args.resamples}: expected 0 (no differences) or more")
@@ -238,6 +241,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ReportError(f"{store}: no FINISHED run of sweep {stem!r} has final metrics and a "
                               f"{spec.table.row_key!r} param")
         check_one_run_per_seed(records, store)
+        curves = collect_curves(records, ident.protocol, mlflow_history(uri), [str(r.key) for r in spec.table.rows])
         for n in notes:
             print(f"lxl-report: {n}", file=sys.stderr)
         boot, why_not = paired_differences(spec, records, refs, ident.protocol, args.resamples, args.bootstrap_seed,
@@ -252,7 +256,9 @@ def main(argv: list[str] | None = None) -> int:
     prov = _provenance(command, store, runs, ident, spec.presets[preset_name])
     prov["image_encoder"], prov["image_encoder_text"] = image_encoders(records, [str(r.key) for r in spec.table.rows])
     book = Book()
-    text = render_report(spec, records, prov, plot_path.name, boot, why_not, book)
+    book.curves = curves
+    text = render_report(spec, records, prov, plot_path.name, boot, why_not, book, ident.protocol,
+                         learning_path.name)
     seeds = sorted({r.seed for r in records})
     title = (f"{spec.get('title', spec.name)}\n{ident.dataset}; preset {preset_name}; seeds "
              f"{', '.join(map(str, seeds))}")
@@ -261,11 +267,18 @@ def main(argv: list[str] | None = None) -> int:
     tmp_png = plot_path.with_name(f".{plot_path.stem}.tmp.png")
     plot_table(spec, book.cells, tmp_png, title)
     os.replace(tmp_png, plot_path)
+    if curves:
+        tmp_png = learning_path.with_name(f".{learning_path.stem}.tmp.png")
+        plot_learning(curves, [str(r.key) for r in spec.table.rows], tmp_png,
+                      title + f"\nlearning curve: {curves[0].metric} at each validation")
+        os.replace(tmp_png, learning_path)
+    elif learning_path.is_file():  # a previous report's curve: not this report's (check_writable allowed it)
+        learning_path.unlink()
     prov.update({"seeds": seeds, "preset_name": preset_name})
     write_json_atomic(json_path, report_json(spec, records, prov, book, boot, why_not))
     write_text_atomic(report, text + "\n")
-    print(f"lxl-report: {len(records)} runs of preset {preset_name} -> {report} (+ {plot_path.name}, "
-          f"{json_path.name})")
+    figures = f"{plot_path.name}, " + (f"{learning_path.name}, " if curves else "")
+    print(f"lxl-report: {len(records)} runs of preset {preset_name} -> {report} (+ {figures}{json_path.name})")
     return 0
 
 

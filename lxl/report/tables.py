@@ -1,7 +1,7 @@
 """Paper tables regenerated from MLflow runs: gather the final metrics of a sweep's runs, aggregate over seeds (mean
 and 95 % t-interval, :func:`lxl.report.stats.t_interval`) and render markdown in the paper's layout with the paper's
-numbers and the difference side by side, the paired differences between rows (:mod:`lxl.report.stats`) and the
-same numbers as JSON (:func:`report_json`)."""
+numbers and the difference side by side, the paired differences between rows (:mod:`lxl.report.stats`), the
+learning curve (:mod:`lxl.report.learning`) and the same numbers as JSON (:func:`report_json`)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from omegaconf import DictConfig, OmegaConf
 
 from lxl.eval.metric_names import BOX_METRICS, map_key
+from lxl.report.learning import Change, Curve, render_learning
 from lxl.report.stats import CONFIDENCE, BootstrapResult, Interval, t_interval
 
 FINAL = "final"  # metric prefix of the final evaluation (lxl.harness.train)
@@ -70,6 +71,8 @@ class Book:
         self.paper: dict[str, dict[str, float]] = {}
         self.paper_delta: dict[str, dict[str, float]] = {}
         self.minutes: dict[str, float] = {}
+        self.curves: list[Curve] = []  # the learning curves (set before rendering; lxl.report.learning)
+        self.curve_changes: list[Change] = []  # what the learning-curve section reads from them
 
     def cell(self, records: list[RunRecord], row: str, key: str) -> Interval:
         c = aggregate(records, row, key)
@@ -217,7 +220,9 @@ def render_differences(spec: DictConfig, boot: BootstrapResult | None, why_not: 
 
 def render_report(spec: DictConfig, records: list[RunRecord], provenance: dict, plot_name: str | None,
                   boot: BootstrapResult | None = None, why_not: str | None = None,
-                  book: Book | None = None) -> str:
+                  book: Book | None = None, protocol: str | None = None, learning_plot: str | None = None) -> str:
+    """The markdown report. ``protocol`` (``"vod"`` / ``"tj4d"``): with it, a "Learning curve" section of
+    ``book.curves`` follows the main tables and paired differences, linking ``learning_plot`` when given."""
     t = spec.table
     book = book if book is not None else Book()
     rows_with_runs = [row.key for row in t.rows if any(r.row == row.key for r in records)]
@@ -250,6 +255,10 @@ def render_report(spec: DictConfig, records: list[RunRecord], provenance: dict, 
         lines += [f"Rows without a finished run: {', '.join(f'`{m}`' for m in missing)}.", ""]
     lines += render_main_tables(spec, records, book)
     lines += render_differences(spec, boot, why_not)
+    if protocol is not None:
+        learning, book.curve_changes = render_learning(book.curves, [str(row.key) for row in t.rows], len(records),
+                                                       protocol, learning_plot if book.curves else None)
+        lines += learning
     durations = {row.key: [r.duration_s for r in records if r.row == row.key and r.duration_s] for row in t.rows}
     if any(durations.values()):
         lines += ["### Training time per run", "", "| " + " | ".join(t.row_header) + " | minutes |",
@@ -270,7 +279,8 @@ def render_report(spec: DictConfig, records: list[RunRecord], provenance: dict, 
 def report_json(spec: DictConfig, records: list[RunRecord], provenance: dict, book: Book,
                 boot: BootstrapResult | None, why_not: str | None) -> dict:
     """The report's numbers as data: every cell (mean, t-interval half-width, n), the paper's numbers and the
-    differences to them, the paired differences and the bootstrap's settings, and the provenance."""
+    differences to them, the paired differences and the bootstrap's settings, the learning curves and their last
+    change, and the provenance."""
     rows = []
     for row in spec.table.rows:
         rows.append({
@@ -292,6 +302,8 @@ def report_json(spec: DictConfig, records: list[RunRecord], provenance: dict, bo
         "rows": rows,
         "differences": [d.as_dict() for d in boot.differences] if boot is not None else [],
         "bootstrap": bootstrap,
+        "learning_curves": [c.as_dict() for c in book.curves],
+        "learning_change": [c.as_dict() for c in book.curve_changes],
         "cells": {"statistic": "mean over seeds", "ci95": "half-width of the 95 % Student-t interval over seeds "
                   "(null for one seed)", "confidence": CONFIDENCE},
         **{k: v for k, v in provenance.items() if k != "image_encoder_text"},
