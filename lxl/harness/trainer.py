@@ -164,7 +164,11 @@ class Trainer:
         self.model = build_model(self.model_cfg).to(self.device)
         if self.dist.main:  # where the image encoder comes from: the run's log and the MLflow tag image_encoder
             pretrain.report_encoder(self.model_cfg, self.model, self.tracker)
-        self.features = self.feature_cache() if self.tc.feature_cache else None
+        # A preset's feature cache applies to the models that have image features: LXL-R trains without one.
+        self.features = self.feature_cache() if self.tc.feature_cache and self.model.camera is not None else None
+        if self.tc.feature_cache and self.features is None:
+            log.info("trainer.feature_cache=%s: a radar-only model has no image features to cache",
+                     self.tc.feature_cache)
         self.net = self.model
         if self.dist.world > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
