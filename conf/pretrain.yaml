@@ -13,6 +13,7 @@ pretrain:
     format: ${dataset.kind}
     seed: 1000                            # its own seed: never the detector's train/val frames
     frames: 400                           # the generator holds out val_fraction of them (scored, never trained on)
+    val_fraction: 0.25                    # its own split (not the detector's dataset.synth.val_fraction)
     image_size: ${dataset.image_size}     # written at the real camera size (the label files' 2-D boxes)
     image_scale: ${dataset.image_scale}   # and loaded at the preset's scale, as the detector loads its images
     root: ${paths.data_dir}/pretrain_${pretrain.data.format}_${pretrain.data.frames}f_${pretrain.data.image_size.0}x${pretrain.data.image_size.1}_s${pretrain.data.seed}

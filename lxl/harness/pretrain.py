@@ -167,7 +167,8 @@ def _check_recipe(r: dict, cfg: DictConfig) -> None:
 def world_knobs(cfg: DictConfig) -> dict:
     """The synthetic world's settings of the pretraining set: those of the detector's synthetic dataset
     (``dataset.synth``; the same world, another seed), or for a real dataset ``conf/dataset/base/synth.yaml``'s;
-    only the keys :class:`lxl.data.synthetic.SynthConfig` takes, less frames, seed, format and image size."""
+    only the keys :class:`lxl.data.synthetic.SynthConfig` takes, less frames, seed, format and image size (and
+    the split's ``val_fraction``, which :func:`job_of` takes from ``pretrain.data``)."""
     from dataclasses import fields
 
     from lxl.api import config_dir
@@ -202,7 +203,8 @@ def job_of(cfg: DictConfig) -> PretrainJob:
     _check_recipe(recipe, full)
     image = {k: v for k, v in OmegaConf.to_container(full.image, resolve=True).items() if k not in NOT_ENCODER_KEYS}
     d = recipe["data"]
-    synth = SynthConfig(**world_knobs(full), frames=int(d["frames"]), seed=int(d["seed"]), format=str(d["format"]),
+    knobs = {**world_knobs(full), "val_fraction": float(d["val_fraction"])}  # the world's knobs, its own split
+    synth = SynthConfig(**knobs, frames=int(d["frames"]), seed=int(d["seed"]), format=str(d["format"]),
                         image_size=tuple(int(v) for v in d["image_size"]))
     semantic = {k: v for k, v in recipe.items() if k not in NON_SEMANTIC}
     semantic["data"] = {k: v for k, v in d.items() if k != "root"}

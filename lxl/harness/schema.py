@@ -283,6 +283,7 @@ class PretrainDataConfig:
     format: str = MISSING
     seed: int = MISSING
     frames: int = MISSING
+    val_fraction: float = MISSING
     image_size: list[int] = MISSING
     image_scale: float = MISSING
     root: str = MISSING

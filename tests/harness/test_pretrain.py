@@ -281,3 +281,15 @@ def test_the_sweep_makes_the_file_once_before_its_jobs(smoke_data, tmp_path, mon
     assert len(calls) == 1 and calls[0].image.checkpoint == "pretrain"
     sweep.prepare(["experiment=smoke", f"paths.data_dir={smoke_data}"])
     assert len(calls) == 1  # no pretraining asked for, none made
+
+
+def test_the_pretraining_split_is_its_own():
+    """The pretraining set takes the detector's world knobs but its own held-out share (pretrain.data.val_fraction):
+    a preset that validates on half its clips (the small preset) does not halve the pretraining set's training part."""
+    job = pretrain.job_of(pretrain.compose_pretrain(["experiment=smoke", "dataset.synth.val_fraction=0.5",
+                                                     "dataset.synth.road_grade=0.03"]))
+    assert job.synth.val_fraction == job.recipe["data"]["val_fraction"] == 0.25
+    assert job.synth.road_grade == 0.03  # a world knob still follows the detector's dataset
+    assert pretrain.job_of(pretrain.compose_pretrain(["experiment=smoke", "dataset.synth.val_fraction=0.5",
+                                                      "dataset.synth.road_grade=0.03",
+                                                      "pretrain.data.val_fraction=0.5"])).hash != job.hash
