@@ -89,10 +89,9 @@ def curve_metric(protocol: str) -> str:
 
 def mlflow_history(uri: str) -> History:
     """``(run id, key) -> [(step, value, timestamp)]`` read from the MLflow store at ``uri``."""
-    from mlflow.tracking import MlflowClient  # read-only, like lxl.track.mlflow.runs_of_experiment's client
+    from lxl.track.mlflow import metric_history  # the only module that imports mlflow
 
-    client = MlflowClient(tracking_uri=uri)
-    return lambda run_id, key: [(m.step, m.value, m.timestamp) for m in client.get_metric_history(run_id, key)]
+    return metric_history(uri)
 
 
 def steps_per_epoch(record: ReportRun) -> int | None:

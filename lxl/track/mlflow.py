@@ -185,6 +185,12 @@ class NullTracker:
         return None
 
 
+def metric_history(uri: str):
+    """A reader of metric histories of the store at ``uri``: ``(run id, key) -> [(step, value, timestamp)]``."""
+    client = MlflowClient(tracking_uri=uri)
+    return lambda run_id, key: [(m.step, m.value, m.timestamp) for m in client.get_metric_history(run_id, key)]
+
+
 def runs_of_experiment(uri: str, experiment: str, filter_string: str = "") -> list:
     """All runs (mlflow ``Run`` objects) of an experiment, for reports."""
     client = MlflowClient(tracking_uri=uri)
