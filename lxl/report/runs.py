@@ -109,7 +109,7 @@ def preset_signatures(spec: DictConfig) -> dict[str, tuple[str, dict]]:
 
 
 def _compose_signatures(spec: DictConfig) -> dict[str, tuple[str, dict]]:
-    from lxl.api import compose
+    from lxl.api import compose, config_dir
 
     keys = override_keys(spec)
     out = {}
@@ -119,6 +119,8 @@ def _compose_signatures(spec: DictConfig) -> dict[str, tuple[str, dict]]:
             cfg = compose([f"experiment={p.experiment}", *[str(o) for o in p.get("overrides") or []]])
             for k in keys:
                 v = OmegaConf.select(cfg, k, default=None)
+                if OmegaConf.is_config(v) and "name" in v and (config_dir() / k).is_dir():
+                    v = v.name  # a config group (view_transform=lxl_occupancy): a run's param is the option's name
                 values[k] = OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v
         out[str(name)] = (str(p.experiment), values)
     return out

@@ -335,3 +335,21 @@ def test_sweep_summary_uses_the_protocols_primary_region(tj4d_store, store):
     line = primary_summary(sorted(vod, key=lambda r: r.info.start_time), "vod", "view_transform")
     # the FAILED run is left out; entire_area mAP_3d = (car + 30) / 3
     assert line == "entire_area mAP_3d: lss_splat (seed 0) 13.33, lss_splat (seed 1) 14.00, sampling (seed 0) 16.67"
+
+
+def test_a_preset_that_selects_a_config_group_option_is_recognised():
+    """sweeps/precision.yaml's presets select view_transform=lxl_occupancy (a config group): its runs log the option's
+    name as the param, and the preset signature compares that name, not the composed node."""
+    from types import SimpleNamespace
+
+    from lxl.report.runs import identify
+
+    spec = load_sweep(ROOT / "sweeps" / "precision.yaml")
+    sig = preset_signatures(spec)
+    assert sig["small"][1]["view_transform"] == sig["smoke"][1]["view_transform"] == "lxl_occupancy"
+    params = {k: str(v) for k, v in sig["small"][1].items()}
+    run = SimpleNamespace(data=SimpleNamespace(tags={"preset": "small"}, params=params))
+    assert identify(run, sig).presets == ("small",)
+    other = SimpleNamespace(data=SimpleNamespace(tags={"preset": "small"},
+                                                 params={**params, "view_transform": "sampling"}))
+    assert identify(other, sig).presets == ()
