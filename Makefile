@@ -6,9 +6,10 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # The CPU build of torch 2.13.0 (pip takes the file this machine carries; see docs/stack.md).
 TORCH_SPEC ?= torch==2.13.0
-# The synthetic VoD dataset of conf/dataset/vod_synth.yaml (300 frames, seed 0, real camera size).
-DATA ?= data/synth_vod_300f_1936x1216_s0
-SEEDS ?= 1
+# The synthetic VoD dataset of the small preset (conf/experiment/small.yaml: 600 frames, half of the clips for
+# validation, seed 0, real camera size).
+DATA ?= data/synth_vod_600f_1936x1216_s0
+SEEDS ?= 3
 JOBS ?= 2
 OUT ?= outputs/ablation_small
 
@@ -20,9 +21,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
 	touch $(STAMP)
 
-# Main job: synthetic data -> ablation sweep over the six view transforms (small preset) -> reports/ablation.md
+# Main job: synthetic data -> image encoder pretraining (once, cached) -> ablation sweep (8 rows x $(SEEDS) seeds,
+# small preset, frozen features cached once) -> reports/ablation.md / .json / .png
 demo: $(STAMP)
-	$(BIN)/lxl-data synth --out $(DATA) --frames 300 --seed 0 --image-size 1936x1216
+	$(BIN)/lxl-data synth --out $(DATA) --frames 600 --seed 0 --image-size 1936x1216 --set val_fraction=0.5
 	$(BIN)/lxl-data check --root $(DATA) --dataset vod --split val --quiet
 	$(BIN)/lxl-sweep sweeps/ablation.yaml --preset small --seeds $(SEEDS) --launcher joblib --jobs $(JOBS) --output $(OUT)
 	$(BIN)/lxl-report sweeps/ablation.yaml --preset small --output $(OUT) --report reports/ablation.md --overwrite

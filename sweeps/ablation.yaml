@@ -24,7 +24,9 @@ axes:
 # Table rows that are not a value of the row axis: a name and the overrides that make the row, run with the same seeds
 # (so the same data order and point augmentation) in the same multirun.
 extra_rows:
-  lxl_r: [model=lxl_r]        # LXL-R, radar only: the floor every image lift must beat (its view_transform is unused)
+  # LXL-R, radar only: the floor every image lift must beat (its view_transform is unused). It is validated after
+  # every epoch: the report's learning curve (is training long enough for the cheapest model to have plateaued?).
+  lxl_r: [model=lxl_r, trainer.val_every=1]
 seeds: [0, 1, 2]
 table:
   row_key: view_transform

@@ -73,7 +73,8 @@ def test_the_sweep_presets_use_the_experiments_schedule():
     """The CPU schedule lives in conf/schedule/cpu.yaml (experiments small and small_tj4d), not in the sweep files."""
     for e in ("small", "small_tj4d"):
         cfg = compose([f"experiment={e}"])
-        assert (cfg.trainer.epochs, cfg.trainer.batch_size, list(cfg.optim.scheduler.milestones)) == (4, 2, [3])
+        assert (cfg.trainer.epochs, cfg.trainer.batch_size, list(cfg.optim.scheduler.milestones)) == (3, 2, [2])
+        assert cfg.trainer.precision == "bf16"  # adopted after sweeps/precision.yaml (docs/main_job.md)
     assert compose(["experiment=small_tj4d"]).grid.pcr == compose(["experiment=lxl_tj4d"]).grid.pcr
 
 
@@ -159,7 +160,9 @@ def test_every_preset_composes_with_real_data(dataset, experiment, tmp_path):
 def test_the_smoke_preset_shrinks_the_synthetic_datasets():
     assert compose(["experiment=smoke"]).dataset.synth.frames == 12
     assert compose(["experiment=smoke", "dataset=tj4d_synth"]).dataset.synth.frames == 12
-    assert compose(["experiment=small"]).dataset.synth.frames == 300
+    small = compose(["experiment=small"]).dataset.synth  # the main job's data: 300 validation frames
+    assert (small.frames, small.val_fraction) == (600, 0.5)
+    assert compose(["experiment=small", "dataset=tj4d_synth"]).dataset.synth.frames == 300
 
 
 def _sweep_jobs():

@@ -9,11 +9,11 @@ radar:
     out_channels: [32, 64, 128]
     layer_nums: [2, 3, 3]
   fpn:
-    out_channels: [32, 32, 32]
+    out_channels: [16, 16, 16]   # concatenated: C_P = 48 = C_I (image.channels), as C_P = C_I = 384 in the paper
 image:
   widen_factor: 0.125
   neck_channels: 32
-  channels: 32
+  channels: 48                 # C_I = C_P
 fusion:
   out_channels: 64
 head:

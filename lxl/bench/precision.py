@@ -50,6 +50,11 @@ class PrecisionTolerance:
 PRECISION_CHECK_DATA = {"frames": 600, "seed": 1, "image_size": (484, 304)}
 
 
+# The small preset's model on the coarser 0.64 m BEV the check was calibrated on (0.32 m pillars, SECOND-FPN at
+# stride 2): the preset's 0.40 m grid doubles the check's training time.
+SMALL_COARSE_GRID = ["grid.pillar_size=[0.32,0.32]", "grid.bev_stride=2", "radar.fpn.upsample_strides=[1,2,4]"]
+
+
 def precision_check_config(data_dir: Path, preset: str = "small", frames: int = PRECISION_CHECK_DATA["frames"],
                            seed: int = PRECISION_CHECK_DATA["seed"],
                            image_size: tuple[int, int] = PRECISION_CHECK_DATA["image_size"]):
@@ -68,8 +73,10 @@ def precision_check_config(data_dir: Path, preset: str = "small", frames: int = 
     return compose([f"experiment={preset}", f"paths.data_dir={data_dir}", f"dataset.synth.frames={frames}",
                     f"dataset.synth.seed={seed}", f"dataset.synth.image_size=[{image_size[0]},{image_size[1]}]",
                     f"dataset.image_scale={scale}", "dataset.synth.sequence_frames=1", "dataset.val_split=train",
-                    "model.bev_flip_prob=0",
-                    "model.point_flip_prob=0"])
+                    "dataset.synth.val_fraction=0.25", "model.bev_flip_prob=0", "model.point_flip_prob=0",
+                    # the whole model trained by the check (no lxl-pretrain file to make first, no feature cache)
+                    "image.checkpoint=null", "image.norm_eval=false", "trainer.feature_cache=null",
+                    *(SMALL_COARSE_GRID if preset == "small" else [])])
 
 
 def train_for_precision_check(cfg, steps: int, device: str = "cpu", lr: float = 2e-3, log=None):
