@@ -51,6 +51,18 @@ class VoxelProjection:
     metric_depth: torch.Tensor
 
 
+def camera_coordinates(t: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
+    """``R p + T`` of the (V, 3) points ``xyz`` for every (B, N, 4, 4) transform ``t``: (B, N, V, 3).
+
+    Written as elementwise products and sums in a fixed order, not a matrix product: a batched ``einsum`` / ``bmm``
+    picks its blocking (and so its float32 rounding) by the batch shape and the CPU's instruction set, so one camera
+    projected alone and inside a batch could land ~1e-6 apart; the fast lift's look-up table (built per camera) and
+    the literal lift (per batch) must see the same coordinates on every machine.
+    """
+    r = t[..., None, :3, :3]  # (B, N, 1, 3, 3)
+    return ((r[..., 0] * xyz[:, 0:1] + r[..., 1] * xyz[:, 1:2]) + r[..., 2] * xyz[:, 2:3]) + t[..., None, :3, 3]
+
+
 def project_voxels(
     grid: Grid, img_T_radar: torch.Tensor, image_shape: tuple[int, int], eps: float = 1e-5
 ) -> VoxelProjection:
@@ -67,8 +79,8 @@ def project_voxels(
     h, w = image_shape
     centres = grid.voxel_centres(device=img_T_radar.device, dtype=torch.float32).reshape(-1, 3)  # (V, 3)
     t = img_T_radar.float()
-    with torch.autocast(img_T_radar.device.type, enabled=False):  # an autocast einsum would run in bf16 / fp16
-        cam = torch.einsum("bnij,vj->bnvi", t[..., :3, :3], centres) + t[..., None, :3, 3]  # (B, N, V, 3)
+    with torch.autocast(img_T_radar.device.type, enabled=False):  # autocast would run the products in bf16 / fp16
+        cam = camera_coordinates(t, centres)  # (B, N, V, 3)
     d = cam[..., 2]
     valid = d > eps
     d_safe = torch.clamp(d, min=eps)
