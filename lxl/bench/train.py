@@ -38,7 +38,7 @@ def bench_train_step(plugin: str | None, overrides: list[str], device: str, prec
 
     dev = torch.device(device)
     with tempfile.TemporaryDirectory() as tmp:
-        base = compose([*overrides, "image.checkpoint=null"])
+        base = compose([*overrides, "image.checkpoint=null", "image.norm_eval=false"])
         torch.manual_seed(0)
         ckpt = Path(tmp) / "encoder.pth"
         torch.save({"meta": {"lxl_bench": "random weights, timing only"},

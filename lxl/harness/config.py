@@ -89,7 +89,7 @@ def resume_mismatch(checkpoint: str | Path, stored_hash, current_hash: str) -> C
                        hint="resume with the same overrides, or start a new run in another paths.output_dir")
 
 
-PRECISION_NAMES = ("fp32", "bf16", "fp16")
+PRECISION_NAMES = ("fp32", "bf16", "fp16", "auto")  # auto: bf16 where native, else fp32
 # trainer key -> smallest allowed value (None: may be null = off)
 _TRAINER_INTS = {"epochs": 1, "batch_size": 1, "eval_batch_size": 1, "num_workers": 0, "val_every": 0,
                  "log_every": 1, "checkpoint_every": 0, "visualise_frames": 0}

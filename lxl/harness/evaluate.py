@@ -33,6 +33,7 @@ from lxl.harness.runtime import (
     git_commit,
     make_tracker,
     pick_device,
+    resolve_precision,
     run_app,
     run_dir_of,
     visualise,
@@ -111,7 +112,7 @@ def run(cfg: DictConfig) -> dict:
                             num_workers=int(ecfg.trainer.num_workers),
                             collate_fn=Collate(tuple(ecfg.dataset.classes), with_images=ds.reader.images))
         preds = predict_split(model, loader, ds.reader, device, progress=bool(ecfg.trainer.progress),
-                              autocast_dtype=PRECISIONS[ecfg.trainer.precision])
+                              autocast_dtype=PRECISIONS[resolve_precision(str(ecfg.trainer.precision), device)])
         tc = ecfg.trainer
         ev = ecfg.evaluation
         metrics = evaluate_predictions(

@@ -26,6 +26,23 @@ log = logging.getLogger("lxl.harness")
 PRECISIONS = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
 
 
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` runs bf16 convolutions and matmuls natively: a CUDA GPU with bf16, or a CPU with AVX512-BF16
+    or AMX (oneDNN's bf16 kernels). Elsewhere (e.g. an AVX2-only CPU) PyTorch falls back to a reference kernel: a
+    3x3 conv of the small preset's height compression measured 90 s in bf16 against 0.5 s in fp32 on an AVX2 EPYC."""
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+def resolve_precision(name: str, device: torch.device) -> str:
+    """``trainer.precision`` as it runs on ``device``: ``auto`` is ``bf16`` where it is native (:func:`native_bf16`),
+    else ``fp32``; any other name as it is."""
+    if name != "auto":
+        return name
+    return "bf16" if native_bf16(device) else "fp32"
+
+
 class RunInterrupted(BaseException):
     """SIGINT / SIGTERM reached the run (a BaseException, like KeyboardInterrupt: no handler swallows it)."""
 

@@ -40,6 +40,7 @@ from lxl.harness.runtime import (
     hydra_choices,
     parameter_counts,
     pick_device,
+    resolve_precision,
     visualise,
 )
 from lxl.harness.steps import optimizer_step
@@ -134,7 +135,11 @@ class Trainer:
         if self.device.type == "cuda" and dist.world > 1:
             torch.cuda.set_device(dist.local_rank)
             self.device = torch.device("cuda", dist.local_rank)
-        self.autocast = PRECISIONS[self.tc.precision]
+        self.precision = resolve_precision(str(self.tc.precision), self.device)
+        if self.precision != self.tc.precision:
+            log.info("trainer.precision=%s: %s on this %s (%s)", self.tc.precision, self.precision, self.device.type,
+                     "native bf16" if self.precision == "bf16" else "no native bf16: fp32")
+        self.autocast = PRECISIONS[self.precision]
         self.hash = config_hash(cfg)
         self.ckpt_dir = run_dir / ckpt.CHECKPOINT_DIR
         self.progress = bool(self.tc.progress) and dist.main
@@ -388,7 +393,7 @@ class Trainer:
                 "model": cfg.model.name, "seed": cfg.seed, "git_commit": commit,
                 "mlflow.source.git.commit": commit, "dataset": cfg.dataset.kind,
                 "synthetic": cfg.dataset.get("synth") is not None, "run_dir": str(self.run_dir),
-                "valid_box_filter": bool(cfg.evaluation.valid_box_filter)}
+                "valid_box_filter": bool(cfg.evaluation.valid_box_filter), "precision": self.precision}
         ch = hydra_choices()
         tags["preset"] = ch.get("experiment", "none")
         if cfg.tracking.sweep:

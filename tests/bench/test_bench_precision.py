@@ -13,6 +13,7 @@ from lxl.bench.precision import (
     precision_check_config,
     train_for_precision_check,
 )
+from lxl.harness.runtime import native_bf16
 
 
 def _boxes(*xy):
@@ -64,6 +65,10 @@ def trained_for_precision(tmp_path_factory):
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not native_bf16(torch.device("cpu")),
+                    reason="this CPU has no native bf16 (AVX512-BF16 / AMX): PyTorch's reference bf16 conv kernels run "
+                           "~180x slower than fp32 here, so the bf16 inference of 600 frames does not fit the CI; the "
+                           "small preset runs fp32 on such a CPU (trainer.precision: auto)")
 def test_bf16_check_passes_unperturbed_and_fails_perturbed(trained_for_precision, thresholds):
     """fp32 vs bf16 autocast (``predict_split(autocast_dtype=torch.bfloat16)``) of the same weights on >= 200
     valid GT objects per class: within tolerance as it is; noise injected into the bf16 path fails the check."""

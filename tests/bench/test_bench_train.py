@@ -5,12 +5,13 @@ import torch
 
 from lxl.bench.render import train_markdown
 from lxl.bench.train import bench_train_step
+from lxl.harness.runtime import native_bf16
 
 SMOKE = ["experiment=smoke"]
 
 
 def test_train_step_cells_and_markdown():
-    precisions = ["fp32", "bf16"] if torch.backends.mkldnn.is_available() else ["fp32"]
+    precisions = ["fp32", "bf16"] if native_bf16(torch.device("cpu")) else ["fp32"]
     r = bench_train_step("sampling", SMOKE, "cpu", precisions, warmup=1, runs=2)
     want = {p + c for p in precisions for c in ("", "_cache")}
     assert want <= set(r) and r["plugin"] == "sampling" and r["trainable_params_m"] > 0
