@@ -16,6 +16,7 @@ defaults:
   - size: null         # a model size over radar/image/fusion/head (size/small.yaml, size/smoke.yaml)
   - schedule: null     # a training schedule over trainer/optim (schedule/cpu.yaml: the small presets' CPU schedule)
   - experiment: null
+  - assist: null       # the radar assistance of a lift that offers one (assist/<name>.yaml sets view_transform.assist)
   - optional dataset_preset: ${dataset}_${experiment}
   - optional local: default   # conf/local/default.yaml: machine-local settings (# @package _global_)
   - _self_

@@ -60,17 +60,19 @@ def build_head(cfg: DictConfig, grid: Grid, in_channels: int) -> CenterHead:
     return CenterHead(in_channels=in_channels, class_names=classes, grid=grid, **head_kwargs(cfg, grid, classes))
 
 
-def build_camera(cfg: DictConfig, grid: Grid) -> tuple[CameraBranch, bool]:
-    """The camera branch; also says whether the view transform needs the radar occupancy."""
-    vt_cls = VIEW_TRANSFORMS.get(cfg.view_transform.name)
+def build_camera(cfg: DictConfig, grid: Grid, radar_channels: int) -> tuple[CameraBranch, bool]:
+    """The camera branch; also says whether the view transform needs the radar occupancy (its instance's ``needs``:
+    an assistance may add it)."""
+    VIEW_TRANSFORMS.get(cfg.view_transform.name)  # an unknown name: the KeyError lists the available ones
     encoder = ImageEncoder(**_plain(cfg.image))
+    vt = build_view_transform(cfg.view_transform, grid, encoder.out_channels, encoder.strides,
+                              radar_channels=radar_channels)
     depth_head = None
-    if DEPTH in vt_cls.needs:
+    if DEPTH in vt.needs:
         depth_head = DepthHead(encoder.out_channels, depth_bins=grid.depth_bins, num_levels=len(encoder.strides))
-    vt = build_view_transform(cfg.view_transform, grid, encoder.out_channels, encoder.strides)
     cam = CameraBranch(encoder, vt, depth_head, image_mean=tuple(cfg.dataset.image_mean),
                        image_std=tuple(cfg.dataset.image_std))
-    return cam, RADAR_OCCUPANCY in vt_cls.needs
+    return cam, RADAR_OCCUPANCY in vt.needs
 
 
 def build_model(cfg: DictConfig) -> Detector:
@@ -84,7 +86,7 @@ def build_model(cfg: DictConfig) -> Detector:
     camera = fusion = occupancy = None
     head_in = radar.out_channels
     if "camera" in modalities:
-        camera, needs_occupancy = build_camera(cfg, grid)
+        camera, needs_occupancy = build_camera(cfg, grid, radar.out_channels)
         if needs_occupancy:
             occupancy = OccupancyNet(radar.out_channels, grid.nz)
         f = _plain(cfg.fusion)

@@ -2,7 +2,7 @@
 
     radar points --RadarBranch--> radar BEV (B, C_P, Y, X) --OccupancyNet--> occupancy (B, Z, Y, X)
     image --ImageEncoder--> levels (B, N, C_I, h_l, w_l) --DepthHead--> depth (B, N, D, h_l, w_l)
-    (levels, depth, occupancy, points) --ViewTransform--> image BEV (B, C_I, Y, X)
+    (levels, depth, occupancy, points, radar BEV) --ViewTransform--> image BEV (B, C_I, Y, X)
     true depth maps of the batch --true_depth_levels--> one-hot depth per level (for a plugin needing true_depth)
     (image BEV, radar BEV) --Fusion--> BEV (B, C, Y, X) --CenterHead--> detections
 
@@ -163,7 +163,7 @@ class CameraBranch(nn.Module):
         probs, logits = self.depth_head([f.flatten(0, 1) for f in levels])
         return (tuple(p.unflatten(0, (b, n)) for p in probs), tuple(lg.unflatten(0, (b, n)) for lg in logits))
 
-    def forward(self, batch: Batch, occupancy: torch.Tensor | None):
+    def forward(self, batch: Batch, occupancy: torch.Tensor | None, radar_bev: torch.Tensor | None = None):
         levels = self.encode(batch)
         depth, logits = self.predict_depth(levels)
         true_depth = self.true_depth(batch, levels) if TRUE_DEPTH in self.view_transform.needs else None
@@ -171,6 +171,7 @@ class CameraBranch(nn.Module):
             image_feats=tuple(levels), image_shape=tuple(batch.images.shape[-2:]), img_T_radar=batch.img_T_radar,
             depth=depth, depth_logits=logits, radar_occupancy=occupancy, radar_points=batch.points,
             radar_points_mask=batch.points_mask, point_features=batch.point_features, true_depth=true_depth,
+            radar_bev=radar_bev,
         ).restrict(self.view_transform.needs)
         return self.view_transform(inp)
 
@@ -246,7 +247,7 @@ class Detector(nn.Module):
         occupancy = self.occupancy(radar_bev) if self.occupancy is not None else None
         image_bev, aux = None, {}
         if self.camera is not None:
-            vt = self.camera(batch, occupancy)
+            vt = self.camera(batch, occupancy, radar_bev)
             image_bev, aux = vt.bev, vt.aux_losses
         gt = batch.gt_boxes
         if flip is not None:

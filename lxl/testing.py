@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import inspect
 
 import numpy as np
 import torch
@@ -113,12 +114,15 @@ def plugin_from_yaml(name: str, grid: Grid, in_channels: int, strides, cfg: Dict
         name: a built-in plugin.
         grid, in_channels, strides: the wiring.
         cfg: a composed config the YAML's interpolations resolve against.
-        **overrides: YAML keys to replace, and ``out_channels`` (default ``in_channels``, as the detector's).
+        **overrides: YAML keys to replace, and ``out_channels`` (default ``in_channels``, as the detector's) and
+            ``radar_channels`` (C_P, for a plugin that takes it; default :data:`RADAR_BEV_CHANNELS`).
     """
     from lxl.view_transform import build_view_transform
 
     wiring = {"out_channels": overrides.pop("out_channels")} if "out_channels" in overrides else {}
-    return build_view_transform(plugin_config(name, cfg, **overrides), grid, in_channels, strides, **wiring)
+    radar = overrides.pop("radar_channels", RADAR_BEV_CHANNELS)
+    return build_view_transform(plugin_config(name, cfg, **overrides), grid, in_channels, strides,
+                                radar_channels=radar, **wiring)
 
 
 def config_image_size(cfg: DictConfig) -> tuple[int, int]:
@@ -243,11 +247,15 @@ def make_batch(cfg: DictConfig, batch_size: int = 1, seed: int = 0, num_points: 
     return Collate(tuple(cfg.dataset.classes), with_images=with_images)(samples)
 
 
+#: C_P of the random radar BEV of :func:`make_view_transform_input`
+RADAR_BEV_CHANNELS = 6
+
+
 def make_view_transform_input(cfg: DictConfig, in_channels: int = 8, strides=(8, 16, 32), batch_size: int = 2,
                               seed: int = 0, dtype=torch.float32, device="cpu"):
     """Random inputs for a view transform on ``cfg``'s grid: every field filled (features, depth, occupancy,
-    radar points and the true depth of the scene's depth maps from :func:`make_batch`), leaf tensors with
-    ``requires_grad`` (not the true depth: it is data)."""
+    radar points, a radar BEV of :data:`RADAR_BEV_CHANNELS` channels and the true depth of the scene's depth maps
+    from :func:`make_batch`), leaf tensors with ``requires_grad`` (not the true depth: it is data)."""
     from lxl.build import build_grid
     from lxl.model import true_depth_levels
     from lxl.view_transform.base import ViewTransformInput
@@ -262,6 +270,7 @@ def make_view_transform_input(cfg: DictConfig, in_channels: int = 8, strides=(8,
         feats.append(torch.randn(batch_size, 1, in_channels, hl, wl, generator=g, dtype=torch.float64))
         depth.append(torch.randn(batch_size, 1, grid.depth_bins, hl, wl, generator=g, dtype=torch.float64))
     occ = torch.rand(batch_size, grid.nz, grid.ny, grid.nx, generator=g, dtype=torch.float64)
+    radar_bev = torch.randn(batch_size, RADAR_BEV_CHANNELS, grid.ny, grid.nx, generator=g, dtype=torch.float64)
 
     def leaf(t):
         return t.to(device=device, dtype=dtype).requires_grad_(True)
@@ -274,6 +283,7 @@ def make_view_transform_input(cfg: DictConfig, in_channels: int = 8, strides=(8,
         depth=tuple(torch.softmax(lg, dim=2) for lg in logits), depth_logits=tuple(logits),
         radar_occupancy=leaf(occ), radar_points=batch.points.to(device=device, dtype=dtype),
         radar_points_mask=batch.points_mask.to(device), point_features=batch.point_features,
+        radar_bev=leaf(radar_bev),
         true_depth=tuple(t.to(device=device, dtype=dtype) for t in true_depth_levels(
             batch.depth_maps, batch.depth_map_sizes, batch.image_sizes, (int(h), int(w)),
             [tuple(f.shape[-2:]) for f in feats], grid)),
@@ -311,6 +321,7 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
     from lxl.view_transform.base import (
         DEPTH,
         IMAGE_FEATS,
+        RADAR_BEV,
         RADAR_OCCUPANCY,
         RADAR_POINTS,
         TRUE_DEPTH,
@@ -325,7 +336,6 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
         cfg = compose(["experiment=smoke"])
     assert isinstance(plugin_cls, type) and issubclass(plugin_cls, ViewTransform), (
         f"{plugin_cls!r} must subclass lxl.view_transform.ViewTransform")
-    needs = plugin_cls.needs
     name = getattr(plugin_cls, "name", plugin_cls.__name__) or plugin_cls.__name__
     if isinstance(plugin_kwargs, DictConfig):
         plugin_kwargs = OmegaConf.to_container(plugin_kwargs, resolve=True)
@@ -336,8 +346,12 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
     assert not unknown and not missing, (
         f"{name}: options {unknown} are not constructor arguments and {missing} are missing (accepted: {accepted})")
     inp, grid = make_view_transform_input(cfg, in_channels, strides)
+    if "radar_channels" in inspect.signature(plugin_cls.__init__).parameters:
+        kwargs["radar_channels"] = RADAR_BEV_CHANNELS
     torch.manual_seed(0)
     vt = plugin_cls(grid=grid, in_channels=in_channels, out_channels=out_channels, strides=tuple(strides), **kwargs)
+    needs = vt.needs  # the class's, widened by an assistance
+    assert needs >= plugin_cls.needs, f"{name}: the instance's needs {sorted(needs)} drop the class's"
     assert vt.out_channels == out_channels, f"out_channels attribute {vt.out_channels} != {out_channels}"
     compress = getattr(vt, "compress", "absent")
     assert compress is None or isinstance(compress, HeightCompression), (
@@ -364,6 +378,8 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
         declared[DEPTH] = list(x.depth_logits)
     if RADAR_OCCUPANCY in needs:
         declared[RADAR_OCCUPANCY] = [x.radar_occupancy]
+    if RADAR_BEV in needs:
+        declared[RADAR_BEV] = [x.radar_bev]
     for key, tensors in declared.items():
         ok = any(t.grad is not None and bool(t.grad.abs().sum() > 0) for t in tensors)
         assert ok, f"{name}: declares {key!r} but no gradient reaches it"
@@ -394,6 +410,7 @@ def check_view_transform(plugin_cls, cfg: DictConfig | None = None, plugin_kwarg
             depth=None if x.depth is None else tuple(torch.softmax(perturb(lg), 2) for lg in x.depth_logits),
             radar_occupancy=None if x.radar_occupancy is None else perturb(x.radar_occupancy).clamp(0, 1),
             radar_points=None if x.radar_points is None else perturb(x.radar_points),
+            radar_bev=None if x.radar_bev is None else perturb(x.radar_bev),
             true_depth=None if x.true_depth is None else tuple(
                 torch.cat([t[:1], t[1:].roll(3, dims=2)]) for t in x.true_depth))
         torch.testing.assert_close(vt(p).bev[0], ref.bev[0], msg=f"{name}: frame 0 depends on frame 1")
@@ -436,7 +453,7 @@ def _cast(inp, dtype, device=None):
         depth=None if inp.depth is None else tuple(c(d) for d in inp.depth),
         depth_logits=None if inp.depth_logits is None else tuple(c(d) for d in inp.depth_logits),
         radar_occupancy=c(inp.radar_occupancy), radar_points=c(inp.radar_points),
-        radar_points_mask=c(inp.radar_points_mask),
+        radar_points_mask=c(inp.radar_points_mask), radar_bev=c(inp.radar_bev),
         true_depth=None if inp.true_depth is None else tuple(c(t) for t in inp.true_depth))
 
 

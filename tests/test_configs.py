@@ -45,9 +45,16 @@ def test_build(experiment):
 
 @pytest.mark.parametrize("group,option", OPTIONS, ids=lambda x: x)
 def test_every_group_option_composes_and_builds(group, option):
-    """On the smoke preset (small widths), each option of each group: with a real dataset too (root unset)."""
-    cfg = compose(["experiment=smoke", f"{group}={option}"])
+    """On the smoke preset (small widths), each option of each group: with a real dataset too (root unset). An
+    assistance needs a lift that offers it (``lss_splat``)."""
+    lift = ["view_transform=lss_splat"] if group == "assist" else []
+    cfg = compose(["experiment=smoke", *lift, f"{group}={option}"])
     build_model(cfg)
+
+
+def test_an_assistance_on_a_lift_without_the_axis_is_one_line_naming_the_key():
+    with pytest.raises(ConfigError, match=r"view_transform\.assist.*not an option of 'lxl_occupancy'.*lss_splat"):
+        build_model(compose(["experiment=smoke", "view_transform=lxl_occupancy", "assist=occupancy"]))
 
 
 @pytest.mark.parametrize("preset", sorted(p.stem for p in (config_dir() / "dataset_preset").glob("*.yaml")))
@@ -74,7 +81,7 @@ def test_the_sweep_presets_use_the_experiments_schedule():
     for e in ("small", "small_tj4d"):
         cfg = compose([f"experiment={e}"])
         assert (cfg.trainer.epochs, cfg.trainer.batch_size, list(cfg.optim.scheduler.milestones)) == (3, 2, [2])
-        assert cfg.trainer.precision == "bf16"  # adopted after sweeps/precision.yaml (docs/main_job.md)
+        assert cfg.trainer.precision == "auto"  # bf16 where native (docs/main_job.md §3), else fp32
     assert compose(["experiment=small_tj4d"]).grid.pcr == compose(["experiment=lxl_tj4d"]).grid.pcr
 
 
@@ -168,13 +175,19 @@ def test_the_smoke_preset_shrinks_the_synthetic_datasets():
 def _sweep_jobs():
     from omegaconf import OmegaConf
 
+    from lxl.harness.sweep_file import table_rows
+
     for f in sorted((config_dir().parent / "sweeps").glob("*.yaml")):
         spec = OmegaConf.load(f)
         for name, p in spec.presets.items():
             for axis, values in spec.axes.items():
+                if axis == spec.table.row_key:
+                    continue
                 for v in values:
                     yield f.stem, name, [f"experiment={p.experiment}", *map(str, p.get("overrides", [])),
                                          f"{axis}={v}"]
+            for overrides in table_rows(spec, f).values():  # every row: the row axis' values and the extra rows
+                yield f.stem, name, [f"experiment={p.experiment}", *map(str, p.get("overrides", [])), *overrides]
 
 
 @pytest.mark.parametrize("sweep,preset,overrides", list(_sweep_jobs()), ids=lambda x: x if isinstance(x, str) else "")

@@ -40,6 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plugins", default=None,
                     help="comma list of view transforms to time (default: every registered one, built-in and "
                          "third-party)")
+    ap.add_argument("--model-lifts", default="",
+                    help="comma list of further view transforms to time as the whole detector too (beside LXL and "
+                         "LXL-R), e.g. deformable_attention,oft,radar_depth_lss")
     ap.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=True,
                     help="run the whole model in channels_last memory format")
     ap.add_argument("--skip", default="", help="comma list of sections to skip: vt,lss,model,ap")
@@ -103,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         log(f"  lss pooling: {res['lss_pooling']['speedup']:.1f}x")
     res["model"] = {}
     if "model" not in skip:
-        for key, extra in (("lxl", ["view_transform=lxl_occupancy"]), ("lxl_r", ["model=lxl_r"])):
+        lifts = [(f"lxl+{n}", [f"view_transform={n}"]) for n in filter(None, args.model_lifts.split(","))]
+        for key, extra in (("lxl", ["view_transform=lxl_occupancy"]), ("lxl_r", ["model=lxl_r"]), *lifts):
             margs = {"overrides": overrides + extra, "device": args.device, "precisions": precisions,
                      "warmup": runs["warmup"], "runs": runs["model"], "machine": res["machine"],
                      "channels_last": args.channels_last}

@@ -73,6 +73,7 @@ def build_plugin(overrides: list[str], name: str, impl: str | None, grid, stride
 
     cfg = compose(overrides + [f"view_transform={name}"])
     vt = build_view_transform(cfg.view_transform, grid, image_channels(cfg), strides,
+                              radar_channels=sum(int(c) for c in cfg.radar.fpn.out_channels),
                               **({} if impl is None else {"impl": impl}))
     if vt.compress is not None:
         vt.compress.convs = nn.Identity()  # time the lift: what reaches the first compression conv
@@ -92,12 +93,18 @@ def _vt_call(vt, feats, depth, occ, batch, true_depth=None):
     """``vt`` on the full input restricted to ``vt.needs`` (the detector's restriction); ``true_depth``: per level
     (:func:`true_depth`), for a plugin that needs it."""
     from lxl.view_transform import ViewTransformInput
+    from lxl.view_transform.base import RADAR_BEV
 
+    radar_bev = None
+    if RADAR_BEV in vt.needs:  # a fixed random radar BEV of the plugin's C_P (queries initialised from the radar)
+        b, g = feats[0].shape[0], vt.grid
+        radar_bev = torch.randn(b, vt.radar_channels, g.ny, g.nx, generator=torch.Generator().manual_seed(0)).to(
+            device=feats[0].device, dtype=feats[0].dtype)
     inp = ViewTransformInput(
         image_feats=tuple(feats), image_shape=tuple(batch.images.shape[-2:]), img_T_radar=batch.img_T_radar,
         depth=tuple(depth), depth_logits=None, radar_occupancy=occ, radar_points=batch.points,
         radar_points_mask=batch.points_mask, point_features=batch.point_features,
-        true_depth=None if true_depth is None else tuple(true_depth))
+        true_depth=None if true_depth is None else tuple(true_depth), radar_bev=radar_bev)
     return vt(inp.restrict(vt.needs))
 
 

@@ -68,7 +68,9 @@ def markdown(res: dict) -> str:
     lp = res["lss_pooling"]
     lines += ["", f"LSS pooling (lss_splat, forward): ranks + embedding_bag {lp['fast_ms']:.1f} ms vs "
               f"materialise-then-scatter {lp['literal_ms']:.1f} ms: **{lp['speedup']:.1f}x** (load {load(lp)}).", ""]
-    for key, title in (("lxl", "LXL (lxl_occupancy)"), ("lxl_r", "LXL-R (radar only)")):
+    titles = {"lxl": "LXL (lxl_occupancy)", "lxl_r": "LXL-R (radar only)"}
+    titles.update({k: f"LXL with view_transform={k.partition('+')[2]}" for k in res["model"] if k not in titles})
+    for key, title in titles.items():
         mod = res["model"].get(key)
         if not mod:
             continue

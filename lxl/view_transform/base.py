@@ -9,7 +9,13 @@ pipeline loads what they need (the dataset's true depth maps for ``true_depth``,
 
 The declared contract (what the builder, the benchmark and :func:`lxl.testing.check_view_transform` rely on):
 
-* ``needs`` (class attribute): a frozenset containing ``image_feats``, drawn from :data:`KNOWN_NEEDS`.
+* ``needs`` (class attribute): a frozenset containing ``image_feats``, drawn from :data:`KNOWN_NEEDS`. An instance may
+  widen it in its constructor (``self.needs = type(self).needs | ...``, e.g. for a radar assistance); the builder,
+  the detector and the contract check read the instance's.
+* ``assists`` (class attribute): the radar assistances the plugin offers on the lift x assistance axis
+  (:mod:`lxl.view_transform.assist`: ``none``, ``occupancy``, ``depth_supervision``), ``()`` for a plugin whose
+  assistance is part of its identity (the six paper rows). A plugin with ``assists`` takes an ``assist`` keyword
+  (validated by :meth:`ViewTransform.select_assist`), one without takes none; checked at registration.
 * ``impls`` (class attribute): the names of the plugin's interchangeable implementations of the same numbers, the
   production one first (the one its YAML selects), the oracles after it (e.g. ``("fast", "literal")``); ``()`` for a
   plugin with one implementation. A plugin with ``impls`` takes an ``impl`` keyword (validated by
@@ -54,8 +60,16 @@ IMAGE_FEATS = "image_feats"
 DEPTH = "depth"
 RADAR_OCCUPANCY = "radar_occupancy"
 RADAR_POINTS = "radar_points"
+RADAR_BEV = "radar_bev"  # the radar branch's BEV features (e.g. to initialise BEV queries)
 TRUE_DEPTH = "true_depth"  # the dataset's true depth (an oracle: synthetic datasets only)
-KNOWN_NEEDS = frozenset({IMAGE_FEATS, DEPTH, RADAR_OCCUPANCY, RADAR_POINTS, TRUE_DEPTH})
+KNOWN_NEEDS = frozenset({IMAGE_FEATS, DEPTH, RADAR_OCCUPANCY, RADAR_POINTS, RADAR_BEV, TRUE_DEPTH})
+
+# The radar assistances of the lift x assistance axis (what each does: lxl.view_transform.assist).
+NO_ASSIST, OCCUPANCY_ASSIST, DEPTH_SUPERVISION = "none", "occupancy", "depth_supervision"
+ASSISTS = (NO_ASSIST, OCCUPANCY_ASSIST, DEPTH_SUPERVISION)
+#: the inputs each assistance adds to a plugin's ``needs``
+ASSIST_NEEDS = {NO_ASSIST: frozenset(), OCCUPANCY_ASSIST: frozenset({RADAR_OCCUPANCY}),
+                DEPTH_SUPERVISION: frozenset({RADAR_POINTS})}
 
 
 @dataclass(frozen=True)
@@ -74,6 +88,7 @@ class ViewTransformInput:
         point_features: names of the F columns.
         true_depth: per level (B, N, D, h_l, w_l) the true depth as one-hot depth bins (all-zero where the feature
             cell has no depth), from the dataset's depth maps (:func:`lxl.model.true_depth_levels`), or None.
+        radar_bev: (B, C_P, Y, X) the radar branch's BEV features (before any flip), or None.
     """
 
     image_feats: tuple[torch.Tensor, ...]
@@ -86,6 +101,7 @@ class ViewTransformInput:
     radar_points_mask: torch.Tensor | None = None
     point_features: tuple[str, ...] = ()
     true_depth: tuple[torch.Tensor, ...] | None = None
+    radar_bev: torch.Tensor | None = None
 
     def restrict(self, needs: frozenset[str]) -> ViewTransformInput:
         """The same input with every field outside ``needs`` set to None (what a plugin declaring ``needs`` gets:
@@ -99,6 +115,7 @@ class ViewTransformInput:
             radar_points=self.radar_points if keep_points else None,
             radar_points_mask=self.radar_points_mask if keep_points else None,
             true_depth=self.true_depth if TRUE_DEPTH in needs else None,
+            radar_bev=self.radar_bev if RADAR_BEV in needs else None,
         )
 
 
@@ -134,6 +151,7 @@ class ViewTransform(nn.Module):
     name: ClassVar[str] = ""
     needs: ClassVar[frozenset[str]] = frozenset({IMAGE_FEATS})
     impls: ClassVar[tuple[str, ...]] = ()
+    assists: ClassVar[tuple[str, ...]] = ()
     summary: ClassVar[str] = ""
     paper: ClassVar[str] = ""
     compress: HeightCompression | None
@@ -158,6 +176,14 @@ class ViewTransform(nn.Module):
                               hint=f"set in conf/view_transform/{cls.name or cls.__name__}.yaml")
         return impl
 
+    @classmethod
+    def select_assist(cls, assist: str) -> str:
+        """Validate the ``assist`` option against ``assists``; the error names the key and what is allowed."""
+        if assist not in cls.assists:
+            raise ConfigError("view_transform.assist", f"one of {', '.join(cls.assists)}", got=assist,
+                              hint=f"the radar assistances {cls.name or cls.__name__!r} offers (assist=<name>)")
+        return assist
+
     @abstractmethod
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
         """Lift ``inp.image_feats`` to a (B, out_channels, Y, X) BEV."""
@@ -165,13 +191,17 @@ class ViewTransform(nn.Module):
 
 #: constructor arguments every plugin takes from the builder (not from its YAML)
 WIRING = ("grid", "in_channels", "out_channels", "strides")
+#: wiring a plugin may take (the builder passes it when the constructor has it): ``radar_channels`` = C_P of the
+#: radar BEV, for a plugin that needs ``radar_bev``
+OPTIONAL_WIRING = ("radar_channels",)
 
 
 def plugin_options(cls: type) -> tuple[tuple[str, ...], tuple[str, ...], bool]:
     """``(accepted, required, open)``: the YAML keys ``cls``'s constructor accepts (wiring excluded), those without a
     default, and whether it takes ``**kwargs`` (then any key is accepted)."""
     params = list(inspect.signature(cls.__init__).parameters.values())[1:]  # without self
-    named = [p for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in WIRING]
+    named = [p for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+             and p.name not in WIRING + OPTIONAL_WIRING]
     return (tuple(p.name for p in named), tuple(p.name for p in named if p.default is p.empty),
             any(p.kind is p.VAR_KEYWORD for p in params))
 
@@ -196,6 +226,14 @@ def _validate_plugin(name: str, cls: type) -> None:
     if not open_ and bool(impls) != ("impl" in accepted):
         raise TypeError(f"view transform {name!r}: a plugin takes an `impl` keyword exactly when it declares "
                         f"`impls`; impls={impls!r}, impl keyword {'present' if 'impl' in accepted else 'absent'}")
+    assists = getattr(cls, "assists", None)
+    if not isinstance(assists, tuple) or not set(assists) <= set(ASSISTS) or (assists and "none" not in assists):
+        raise TypeError(f"view transform {name!r}: class attribute `assists` must be a tuple drawn from {ASSISTS} "
+                        f"containing 'none', or (); got {assists!r}")
+    if not open_ and bool(assists) != ("assist" in accepted):
+        has = "present" if "assist" in accepted else "absent"
+        raise TypeError(f"view transform {name!r}: a plugin takes an `assist` keyword exactly when it declares "
+                        f"`assists`; assists={assists!r}, assist keyword {has}")
     for attr in ("summary", "paper"):
         if not isinstance(getattr(cls, attr, ""), str) or "\n" in getattr(cls, attr, ""):
             raise TypeError(f"view transform {name!r}: class attribute `{attr}` must be a one-line string")
@@ -223,8 +261,11 @@ def check_view_transform_config(node: Mapping) -> type[ViewTransform]:
     where = f"conf/view_transform/{name}.yaml"
     for key in keys:
         if key != "name" and not open_ and key not in accepted:
-            raise ConfigError(f"view_transform.{key}", f"one of name, {', '.join(accepted)}", got=key,
-                              hint=f"not an option of {name!r} ({where})")
+            hint = f"not an option of {name!r} ({where})"
+            if key == "assist":
+                offer = [n for n in VIEW_TRANSFORMS.names() if VIEW_TRANSFORMS.get(n).assists]
+                hint += f"; the lifts with a radar-assistance axis: {', '.join(offer)}"
+            raise ConfigError(f"view_transform.{key}", f"one of name, {', '.join(accepted)}", got=key, hint=hint)
     for key in required:
         if key not in keys:
             raise ConfigError(f"view_transform.{key}", "a value", got="nothing",
@@ -233,7 +274,8 @@ def check_view_transform_config(node: Mapping) -> type[ViewTransform]:
 
 
 def build_view_transform(
-    cfg: Mapping, grid: Grid, in_channels: int, strides: Sequence[int], **overrides
+    cfg: Mapping, grid: Grid, in_channels: int, strides: Sequence[int], radar_channels: int | None = None,
+    **overrides
 ) -> ViewTransform:
     """The plugin a ``conf/view_transform/<name>.yaml`` node describes, wired to the image branch.
 
@@ -246,6 +288,7 @@ def build_view_transform(
         in_channels: C of the image features; the output BEV has as many channels (module docstring), unless
             ``out_channels`` is among the overrides (tests, contract checks).
         strides: the image-feature strides of the levels.
+        radar_channels: C_P of the radar BEV, passed to a plugin whose constructor takes ``radar_channels``.
         **overrides: keyword arguments replacing the node's (e.g. ``impl="literal"``), and ``out_channels``.
     """
     kwargs = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
@@ -253,6 +296,11 @@ def build_view_transform(
     kwargs.update(overrides)
     cls = check_view_transform_config(kwargs)
     kwargs.pop("name")
+    if "radar_channels" in inspect.signature(cls.__init__).parameters:
+        if radar_channels is None:
+            raise ValueError(f"view transform {cls.name!r} takes the radar BEV: build_view_transform needs "
+                             "radar_channels (C_P)")
+        kwargs["radar_channels"] = int(radar_channels)
     return cls(grid=grid, in_channels=in_channels, out_channels=out_channels, strides=tuple(strides), **kwargs)
 
 
@@ -267,13 +315,14 @@ def plugin_table(names: Sequence[str] | None = None) -> str:
 
     A plugin without ``summary`` shows its class docstring's first line.
     """
-    rows = ["| name | needs | impls | what it does | paper |", "|---|---|---|---|---|"]
+    rows = ["| name | needs | impls | assists | what it does | paper |", "|---|---|---|---|---|---|"]
     for name in builtin_names() if names is None else names:
         cls = VIEW_TRANSFORMS.get(name)
         summary = cls.summary or (inspect.getdoc(cls) or "").split("\n")[0]
         needs = ", ".join(f"`{n}`" for n in sorted(cls.needs))
         impls = " / ".join(f"`{i}`" for i in cls.impls) or "-"
-        rows.append(f"| `{name}` | {needs} | {impls} | {summary} | {cls.paper or '-'} |")
+        assists = " / ".join(f"`{a}`" for a in cls.assists) or "-"
+        rows.append(f"| `{name}` | {needs} | {impls} | {assists} | {summary} | {cls.paper or '-'} |")
     return "\n".join(rows) + "\n"
 
 
@@ -289,7 +338,9 @@ The image view transforms are plugins of one registry (`lxl.view_transform.VIEW_
 finds its modules itself. `needs` are the inputs it reads (the builder creates a depth net for `depth`, the radar
 occupancy net for `radar_occupancy`; the data pipeline loads the dataset's depth maps for `true_depth`, synthetic
 datasets only); `impls` its interchangeable implementations of the same numbers, the production one first, the
-oracles after it (`impl: ...` in the YAML). The contract (`needs`, `impls`,
+oracles after it (`impl: ...` in the YAML); `assists` the radar assistances it offers on the lift x assistance
+axis (`assist=none|occupancy|depth_supervision`, `lxl/view_transform/assist.py`; "-" for the six paper rows, whose
+assistance is part of their identity). The contract (`needs`, `impls`, `assists`,
 `compress`, channels) is documented in `lxl/view_transform/base.py` and checked by
 `lxl.testing.check_view_transform`.
 
@@ -303,7 +354,7 @@ def catalog() -> str:
 
 
 class HeightCompression(nn.Module):
-    """Voxels -> BEV: fold Z into channels, then ``num_convs`` x (3x3 conv, BN, ReLU).
+    """Voxels -> BEV: fold Z into channels, then ``num_convs`` x (3x3 conv, BN, ReLU) (the first conv may be 1x1).
 
     The authors' code kept these convs in a plain Python list, so they were never registered nor trained;
     here they are an ``nn.Sequential`` (tested to receive gradients and to be in the state dict).
@@ -313,14 +364,19 @@ class HeightCompression(nn.Module):
         z_bins: Z.
         out_channels: output BEV channels.
         num_convs: convs in total (LXL: 3; the plugin's YAML sets it).
+        first_kernel: kernel size of the first conv (3; 1 for OFT's learnt linear height collapse), odd.
     """
 
-    def __init__(self, in_channels: int, z_bins: int, out_channels: int, num_convs: int) -> None:
+    def __init__(self, in_channels: int, z_bins: int, out_channels: int, num_convs: int,
+                 first_kernel: int = 3) -> None:
         super().__init__()
+        if first_kernel < 1 or first_kernel % 2 == 0:
+            raise ValueError(f"HeightCompression: first_kernel must be odd and >= 1, got {first_kernel}")
         layers: list[nn.Module] = []
         c = in_channels * z_bins
-        for _ in range(num_convs):
-            conv = nn.Conv2d(c, out_channels, 3, padding=1, bias=True)
+        for i in range(num_convs):
+            k = first_kernel if i == 0 else 3
+            conv = nn.Conv2d(c, out_channels, k, padding=k // 2, bias=True)
             nn.init.xavier_uniform_(conv.weight)  # LXL's init_weights: xavier uniform, bias 0
             nn.init.zeros_(conv.bias)
             layers += [conv, nn.BatchNorm2d(out_channels), nn.ReLU(inplace=True)]

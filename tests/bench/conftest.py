@@ -9,14 +9,19 @@ import pytest
 
 from lxl.bench.targets import default_thresholds_path, load_thresholds
 
+#: the lifting families after LXL, timed as whole detectors too
+NEW_LIFTS = ("deformable_attention", "oft", "radar_depth_lss")
+
 
 @pytest.fixture(scope="session")
 def smoke_bench(tmp_path_factory):
-    """``python -m lxl.bench --preset smoke --quick``: (result, markdown, stdout)."""
+    """``python -m lxl.bench --preset smoke --quick --model-lifts <the lifts after LXL>``: (result, markdown,
+    stdout)."""
     out = tmp_path_factory.mktemp("bench") / "bench.json"
     md = out.with_suffix(".md")
     p = subprocess.run([sys.executable, "-m", "lxl.bench", "--preset", "smoke", "--quick", "--json", str(out),
-                        "--md", str(md)], capture_output=True, text=True, timeout=600)
+                        "--md", str(md), "--model-lifts", ",".join(NEW_LIFTS)], capture_output=True, text=True,
+                       timeout=600)
     assert p.returncode == 0, p.stderr[-4000:]
     return json.loads(out.read_text()), md.read_text(), p.stdout
 

@@ -7,13 +7,16 @@ import torch
 
 from lxl.bench.model import MODULE_ROWS, StageRecorder, module_rows
 
+NEW_LIFTS = ("deformable_attention", "oft", "radar_depth_lss")  # the smoke bench's --model-lifts (conftest.py)
 MODEL_KEYS = {"latency_ms", "fps", "gflops", "floor_ms", "floor_ratio", "modules"}
 
 
-@pytest.mark.parametrize("key", ["lxl", "lxl_r"])
+@pytest.mark.parametrize("key", ["lxl", "lxl_r", *(f"lxl+{n}" for n in NEW_LIFTS)])
 def test_model_sections(smoke_bench, key):
-    res, _, _ = smoke_bench
+    res, md, _ = smoke_bench
     mod = res["model"][key]
+    if key.startswith("lxl+"):  # a further lift timed as the whole detector (--model-lifts)
+        assert f"**LXL with view_transform={key[4:]}, fp32**" in md
     assert "peak_mem_mb" in mod and mod["peak_mem_mb"] >= 0
     fp32 = mod["fp32"]
     assert MODEL_KEYS <= set(fp32)
@@ -22,15 +25,19 @@ def test_model_sections(smoke_bench, key):
     assert math.isclose(fp32["floor_ratio"], fp32["latency_ms"] / fp32["floor_ms"], rel_tol=1e-2)
     rows = fp32["modules"]
     expected = {"voxelisation", "radar branch", "head", "decode+NMS"}
-    if key == "lxl":
+    if key != "lxl_r":
         expected |= {"occupancy net", "image backbone+neck", "depth net", "view transform", "height compression",
                      "fusion"}
+    if key.startswith("lxl+"):  # the new lifts without an assistance: no radar occupancy net
+        expected -= {"occupancy net"}
     assert set(rows) == expected
     assert all(r["ms"] >= 0 for r in rows.values())
     # the rows partition the end-to-end time of the median run (within its spread) and the FLOPs
     assert abs(sum(r["ms"] for r in rows.values()) - fp32["latency_ms"]) <= fp32["max_ms"] - fp32["min_ms"] + 1.0
     assert math.isclose(sum(r["gflop"] for r in rows.values()), fp32["gflops"], rel_tol=2e-2, abs_tol=2e-3)
     assert rows["head"]["gflop"] > 0 and rows["radar branch"]["gflop"] > 0
+    if key != "lxl_r":
+        assert rows["view transform"]["ms"] > 0
     # each row's floor is its FLOPs over the machine's measured throughput (conv or matmul): between the two
     m = res["machine"]
     fast, slow = max(m["conv_gflops"], m["matmul_gflops"]), min(m["conv_gflops"], m["matmul_gflops"])

@@ -19,6 +19,18 @@ def test_contract(name):
     assert report["out_shape"][1] == 6
 
 
+ASSISTED = [(n, a) for n in VIEW_TRANSFORMS.names() for a in VIEW_TRANSFORMS.get(n).assists if a != "none"]
+
+
+@pytest.mark.parametrize("name,assist", ASSISTED, ids=[f"{n}-{a}" for n, a in ASSISTED])
+def test_contract_with_each_radar_assistance(name, assist):
+    """Every cell of the lift x assistance axis keeps the contract; the assistance adds its inputs to ``needs``."""
+    cfg = compose(["experiment=smoke", f"view_transform={name}", f"assist={assist}"])
+    report = check_view_transform(VIEW_TRANSFORMS.get(name), cfg, cfg.view_transform)
+    assert set(report["needs"]) >= {"occupancy": {"radar_occupancy"}, "depth_supervision": {"radar_points"}}[assist]
+    assert ("vt/depth" in report["aux_losses"]) == (assist == "depth_supervision")
+
+
 def test_contract_catches_a_plugin_that_mixes_frames():
     class Mixer(Sampling):
         def forward(self, inp):

@@ -1,5 +1,6 @@
 """The package's layout: a built-in plugin is its module + its YAML, found without a list; no plugin imports another
-plugin; the shared maths imports one way (``fast_lift`` -> ``lift``); the docs' plugin table is generated."""
+plugin; the shared maths imports one way (``fast_lift`` -> ``lift``, ``assist`` -> ``radar_depth`` -> ``lift``,
+``splat`` -> ``cache``); the docs' plugin table is generated."""
 
 from pathlib import Path
 
@@ -30,7 +31,8 @@ def imported_modules(module: str) -> set[str]:
 def test_every_module_is_discovered_and_the_shared_ones_are_the_known_maths():
     on_disk = sorted(p.stem for p in PKG.glob("*.py") if not p.stem.startswith("_"))
     assert sorted(MODULES) == on_disk
-    assert SHARED == ["base", "cache", "fast_lift", "lift"]  # a new shared-maths module is a deliberate choice
+    # a new shared-maths module is a deliberate choice
+    assert SHARED == ["assist", "base", "cache", "fast_lift", "lift", "radar_depth", "splat"]
 
 
 @pytest.mark.parametrize("module", sorted(PLUGIN_MODULES))
@@ -64,6 +66,8 @@ def test_the_shared_maths_imports_one_way():
     assert imported_modules("lift") == set() and imported_modules("cache") == set()
     assert imported_modules("fast_lift") <= {"lift", "cache"}
     assert imported_modules("base") <= {"lift"}
+    assert imported_modules("radar_depth") == {"lift"} and imported_modules("splat") == {"cache"}
+    assert imported_modules("assist") == {"base", "radar_depth"}
 
 
 def test_the_import_scanner_sees_imports():
