@@ -38,8 +38,8 @@ from lxl.view_transform.base import (
 )
 from lxl.view_transform.radar_depth import radar_depth_loss, radar_depth_targets
 
-__all__ = ["ASSISTS", "ASSIST_NEEDS", "DEPTH_SUPERVISION", "NO_ASSIST", "OCCUPANCY_ASSIST", "assisted_channels",
-           "depth_supervision_loss", "occupancy_assist"]
+__all__ = ["ASSISTS", "ASSIST_NEEDS", "DEPTH_SUPERVISION", "NO_ASSIST", "OCCUPANCY_ASSIST", "apply_assist",
+           "assisted_channels", "depth_supervision_loss", "occupancy_assist"]
 
 
 def assisted_channels(assist: str, channels: int) -> int:
@@ -77,3 +77,14 @@ def depth_supervision_loss(inp: ViewTransformInput, depth: tuple[torch.Tensor, .
         targets = radar_depth_targets(inp.radar_points, inp.radar_points_mask, inp.img_T_radar, inp.image_shape,
                                       tuple(strides), grid)
     return radar_depth_loss(depth, targets, weight)
+
+
+def apply_assist(assist: str, inp: ViewTransformInput, voxels: torch.Tensor, depth: tuple[torch.Tensor, ...] | None,
+                 strides: tuple[int, ...], grid: Grid, depth_loss_weight: float):
+    """A voxel lift's assistance: ``(voxels for the height compression, aux losses)``: ``cat(V, V * O)`` with
+    ``occupancy``, the ``vt/depth`` loss on ``depth`` with ``depth_supervision``, ``(V, {})`` with ``none``."""
+    if assist == OCCUPANCY_ASSIST:
+        return occupancy_assist(voxels, inp.radar_occupancy), {}
+    if assist == DEPTH_SUPERVISION:
+        return voxels, {"vt/depth": depth_supervision_loss(inp, depth, strides, grid, depth_loss_weight)}
+    return voxels, {}

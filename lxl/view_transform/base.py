@@ -184,6 +184,13 @@ class ViewTransform(nn.Module):
                               hint=f"the radar assistances {cls.name or cls.__name__!r} offers (assist=<name>)")
         return assist
 
+    def use_assist(self, assist: str) -> str:
+        """Validate ``assist`` (:meth:`select_assist`), keep it as ``self.assist`` and widen this instance's ``needs``
+        by the inputs it adds (``ASSIST_NEEDS``); returns it."""
+        self.assist = self.select_assist(assist)
+        self.needs = type(self).needs | ASSIST_NEEDS[self.assist]
+        return self.assist
+
     @abstractmethod
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
         """Lift ``inp.image_feats`` to a (B, out_channels, Y, X) BEV."""

@@ -44,7 +44,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from lxl.geometry.grid import Grid
-from lxl.view_transform.assist import ASSIST_NEEDS, NO_ASSIST, OCCUPANCY_ASSIST
+from lxl.view_transform.assist import NO_ASSIST, OCCUPANCY_ASSIST
 from lxl.view_transform.base import (
     IMAGE_FEATS,
     RADAR_BEV,
@@ -266,11 +266,11 @@ class DeformableAttention(ViewTransform):
             from lxl.errors import ConfigError
 
             raise ConfigError("view_transform.num_layers", "1, 2 or 3", got=num_layers)
-        self.assist = self.select_assist(assist)
+        self.use_assist(assist)
         self.query_init = query_init
         self.radar_channels = int(radar_channels)
-        self.needs = type(self).needs | ASSIST_NEEDS[self.assist] | (
-            frozenset({RADAR_BEV}) if query_init == "radar" else frozenset())
+        if query_init == "radar":
+            self.needs = self.needs | {RADAR_BEV}
         c, q = self.in_channels, grid.ny * grid.nx
         if query_init == "learned":
             self.bev_embed = nn.Parameter(torch.randn(q, c) * 0.02)

@@ -31,15 +31,7 @@ from __future__ import annotations
 import torch
 
 from lxl.geometry.grid import Grid
-from lxl.view_transform.assist import (
-    ASSIST_NEEDS,
-    ASSISTS,
-    DEPTH_SUPERVISION,
-    OCCUPANCY_ASSIST,
-    assisted_channels,
-    depth_supervision_loss,
-    occupancy_assist,
-)
+from lxl.view_transform.assist import ASSISTS, apply_assist, assisted_channels
 from lxl.view_transform.base import (
     DEPTH,
     IMAGE_FEATS,
@@ -91,8 +83,7 @@ class LSSSplat(ViewTransform):
                  depth_loss_weight: float, impl: str, cache_size: int) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
         self.impl = self.select_impl(impl)
-        self.assist = self.select_assist(assist)
-        self.needs = type(self).needs | ASSIST_NEEDS[self.assist]
+        self.use_assist(assist)
         self.depth_loss_weight = float(depth_loss_weight)
         self.compress = HeightCompression(assisted_channels(self.assist, in_channels), grid.nz, out_channels,
                                           num_convs)
@@ -111,10 +102,6 @@ class LSSSplat(ViewTransform):
         return self.splatter(inp, inp.depth)
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
-        vox = self.splat(inp)
-        aux = {}
-        if self.assist == DEPTH_SUPERVISION:
-            aux["vt/depth"] = depth_supervision_loss(inp, inp.depth, self.strides, self.grid, self.depth_loss_weight)
-        if self.assist == OCCUPANCY_ASSIST:
-            vox = occupancy_assist(vox, inp.radar_occupancy)
+        vox, aux = apply_assist(self.assist, inp, self.splat(inp), inp.depth, self.strides, self.grid,
+                                self.depth_loss_weight)
         return ViewTransformOutput(bev=self.compress(vox), aux_losses=aux, voxels=vox)

@@ -42,13 +42,7 @@ import torch.nn.functional as F
 from einops import rearrange
 
 from lxl.geometry.grid import Grid
-from lxl.view_transform.assist import (
-    ASSIST_NEEDS,
-    NO_ASSIST,
-    OCCUPANCY_ASSIST,
-    assisted_channels,
-    occupancy_assist,
-)
+from lxl.view_transform.assist import NO_ASSIST, OCCUPANCY_ASSIST, apply_assist, assisted_channels
 from lxl.view_transform.base import (
     IMAGE_FEATS,
     VIEW_TRANSFORMS,
@@ -258,8 +252,7 @@ class OFT(ViewTransform):
                  assist: str, impl: str, cache_size: int) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
         self.impl = self.select_impl(impl)
-        self.assist = self.select_assist(assist)
-        self.needs = type(self).needs | ASSIST_NEEDS[self.assist]
+        self.use_assist(assist)
         self.compress = HeightCompression(assisted_channels(self.assist, in_channels), grid.nz, out_channels,
                                           num_convs, first_kernel=int(collapse_kernel))
         self.box_cache = CalibrationCache(cache_size)  # plain attribute: not in the state dict
@@ -283,7 +276,5 @@ class OFT(ViewTransform):
         return vox.to(dtype).permute(0, 4, 3, 1, 2)  # -> (B, C, Z, Y, X)
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
-        vox = self.lift(inp)
-        if self.assist == OCCUPANCY_ASSIST:
-            vox = occupancy_assist(vox, inp.radar_occupancy)
+        vox, _ = apply_assist(self.assist, inp, self.lift(inp), None, self.strides, self.grid, 0.0)
         return ViewTransformOutput(bev=self.compress(vox), voxels=vox)

@@ -34,15 +34,7 @@ import torch
 from torch import nn
 
 from lxl.geometry.grid import Grid
-from lxl.view_transform.assist import (
-    ASSIST_NEEDS,
-    ASSISTS,
-    DEPTH_SUPERVISION,
-    OCCUPANCY_ASSIST,
-    assisted_channels,
-    depth_supervision_loss,
-    occupancy_assist,
-)
+from lxl.view_transform.assist import ASSISTS, apply_assist, assisted_channels
 from lxl.view_transform.base import (
     IMAGE_FEATS,
     RADAR_POINTS,
@@ -116,8 +108,7 @@ class RadarDepthLSS(ViewTransform):
                  cache_size: int) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
         self.impl = self.select_impl(impl)
-        self.assist = self.select_assist(assist)
-        self.needs = type(self).needs | ASSIST_NEEDS[self.assist]
+        self.use_assist(assist)
         self.value_features = tuple(value_features)
         self.depth_loss_weight = float(depth_loss_weight)
         self.depth_net = RadarGuidedDepthNet(in_channels, grid.depth_bins, len(self.strides), int(radar_embed))
@@ -147,10 +138,6 @@ class RadarDepthLSS(ViewTransform):
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
         probs, _ = self.depth(inp)
-        vox = self.splatter(inp, probs)
-        aux = {}
-        if self.assist == DEPTH_SUPERVISION:
-            aux["vt/depth"] = depth_supervision_loss(inp, probs, self.strides, self.grid, self.depth_loss_weight)
-        if self.assist == OCCUPANCY_ASSIST:
-            vox = occupancy_assist(vox, inp.radar_occupancy)
+        vox, aux = apply_assist(self.assist, inp, self.splatter(inp, probs), probs, self.strides, self.grid,
+                                self.depth_loss_weight)
         return ViewTransformOutput(bev=self.compress(vox), aux_losses=aux, voxels=vox)
