@@ -43,7 +43,8 @@ def test_model_sections(smoke_bench, key):
     fast, slow = max(m["conv_gflops"], m["matmul_gflops"]), min(m["conv_gflops"], m["matmul_gflops"])
     for name, r in rows.items():
         lo, hi = r["gflop"] * 1e3 / fast, r["gflop"] * 1e3 / slow
-        assert lo * (1 - 2e-2) - 0.01 <= r["floor_ms"] <= hi * (1 + 2e-2) + 0.01, (name, r, lo, hi)
+        # floor_ms is rounded to 0.01 ms, the FLOPs to 0.001 GFLOP: a tiny module's bounds move by more than 1e-2
+        assert lo * (1 - 2e-2) - 0.02 <= r["floor_ms"] <= hi * (1 + 2e-2) + 0.02, (name, r, lo, hi)
     assert math.isclose(sum(r["floor_ms"] for r in rows.values()), fp32["floor_ms"], rel_tol=1e-2, abs_tol=0.05)
 
 

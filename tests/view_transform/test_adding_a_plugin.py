@@ -100,7 +100,7 @@ def test_the_plugin_is_registered_and_in_the_generated_table(copy_with_plugin):
     where, names, table = p.stdout.split("\n", 2)
     assert Path(where).is_relative_to(copy_with_plugin)  # the copy's package, not the installed one
     assert "'toy_gain'" in names
-    assert "| `toy_gain` | `image_feats` | - | first-level plain sampling with a learnt gain" in table
+    assert "| `toy_gain` | `image_feats` | - | - | first-level plain sampling with a learnt gain" in table
 
 
 @pytest.mark.slow

@@ -32,7 +32,7 @@ def test_deformable_sampling_equals_the_literal_loop_in_values_and_gradients():
     fast = ms_deform_sample(values, loc, wts)
     lit = ms_deform_sample_literal(values, loc, wts)
     assert fast.shape == (3, 2, 4)
-    assert float((fast - lit).abs().max()) <= 1e-10
+    assert float((fast - lit).detach().abs().max()) <= 1e-10
     grad_out = torch.randn_like(fast)
     gf = torch.autograd.grad(fast, [*values, loc, wts], grad_out)
     gl = torch.autograd.grad(lit, [*values, loc, wts], grad_out)
