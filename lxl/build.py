@@ -66,7 +66,7 @@ def build_camera(cfg: DictConfig, grid: Grid, radar_channels: int) -> tuple[Came
     VIEW_TRANSFORMS.get(cfg.view_transform.name)  # an unknown name: the KeyError lists the available ones
     encoder = ImageEncoder(**_plain(cfg.image))
     vt = build_view_transform(cfg.view_transform, grid, encoder.out_channels, encoder.strides,
-                              radar_channels=radar_channels)
+                              radar_channels=radar_channels, compress_kernel=int(cfg.model.compress_kernel))
     depth_head = None
     if DEPTH in vt.needs:
         depth_head = DepthHead(encoder.out_channels, depth_bins=grid.depth_bins, num_levels=len(encoder.strides))

@@ -52,6 +52,22 @@ def test_every_group_option_composes_and_builds(group, option):
     build_model(cfg)
 
 
+@pytest.mark.parametrize("vt", ["lxl_occupancy", "lss_splat", "crn_occupancy", "oft"])
+def test_model_compress_kernel_reaches_the_height_compression_of_every_lift_that_has_one(vt):
+    """``model.compress_kernel`` is wiring: the small preset's 1 (conf/size/small.yaml) and LXL's 3 reach the first
+    conv of the lift's height compression; OFT's own 1x1 collapse (``collapse_kernel``) does not take it."""
+    def first_conv(overrides):
+        return build_model(compose(["experiment=smoke", f"view_transform={vt}", *overrides])) \
+            .camera.view_transform.compress.convs[0]
+
+    assert compose(["experiment=small"]).model.compress_kernel == 1
+    assert compose(["experiment=lxl_vod"]).model.compress_kernel == 3
+    expect = {"oft": (1, 1)}.get(vt)
+    for k in (1, 3):
+        conv = first_conv([f"model.compress_kernel={k}"])
+        assert conv.kernel_size == (expect or (k, k)) and conv.padding == (conv.kernel_size[0] // 2,) * 2
+
+
 def test_an_assistance_on_a_lift_without_the_axis_is_one_line_naming_the_key():
     with pytest.raises(ConfigError, match=r"view_transform\.assist.*not an option of 'lxl_occupancy'.*lss_splat"):
         build_model(compose(["experiment=smoke", "view_transform=lxl_occupancy", "assist=occupancy"]))

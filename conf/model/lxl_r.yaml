@@ -6,3 +6,4 @@ name: lxl_r
 modalities: [radar]
 bev_flip_prob: 0.5
 point_flip_prob: 0.5
+compress_kernel: 3     # first conv of the height compression of every lift (LXL: 3x3)

@@ -1,6 +1,8 @@
 # @package _global_
 # The CPU model size of the small presets (experiment/small*.yaml): fewer pillars, narrow radar, image, fusion and
-# head widths. Every other value is the paper's.
+# head widths, and a 1x1 first conv in the lifts' height compression. Every other value is the paper's. The last two
+# are the CPU budget's cuts (docs/main_job.md §2): on a CPU without native bf16 the 3x3 conv from Z x C_I channels
+# and the head's 15 branch convs at 32 channels were the two largest items of a training step.
 radar:
   pillar:
     max_pillars: [4000, 8000]
@@ -18,4 +20,6 @@ fusion:
   out_channels: 64
 head:
   share_conv_channel: 32
-  head_conv: 32
+  head_conv: 16
+model:
+  compress_kernel: 1           # Z x C_I -> C_I by a learnt 1x1 (as OFT's), then the 3x3 convs at C_I

@@ -27,12 +27,17 @@ PRECISIONS = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
 
 
 def native_bf16(device: torch.device) -> bool:
-    """Whether ``device`` runs bf16 convolutions and matmuls natively: a CUDA GPU with bf16, or a CPU with AVX512-BF16
-    or AMX (oneDNN's bf16 kernels). Elsewhere (e.g. an AVX2-only CPU) PyTorch falls back to a reference kernel: a
-    3x3 conv of the small preset's height compression measured 90 s in bf16 against 0.5 s in fp32 on an AVX2 EPYC."""
+    """Whether ``device`` runs bf16 convolutions and matmuls natively: a CUDA GPU with bf16, or a CPU with the
+    AVX512-BF16 or AMX instructions. Elsewhere PyTorch emulates bf16 and is slower than fp32: one 3x3 conv of the
+    small preset's height compression (2x240x128x128 -> 48, forward + backward) took 90 s in bf16 against 0.5 s in
+    fp32 on an AVX2-only EPYC, and 0.29 s against 0.11 s on an AVX512 Xeon without AVX512-BF16 (where oneDNN still
+    reports bf16 as supported, so that report is not the test)."""
     if device.type == "cuda":
         return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    if device.type != "cpu":
+        return False
+    probes = [getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    return any(bool(probe()) for probe in probes if probe is not None)
 
 
 def resolve_precision(name: str, device: torch.device) -> str:

@@ -98,6 +98,7 @@ class ModelConfig:
     modalities: list[str] = MISSING
     bev_flip_prob: float = MISSING
     point_flip_prob: float = MISSING
+    compress_kernel: int = MISSING  # first conv of every lift's height compression (3 in LXL)
 
 
 @dataclass

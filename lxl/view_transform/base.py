@@ -199,8 +199,9 @@ class ViewTransform(nn.Module):
 #: constructor arguments every plugin takes from the builder (not from its YAML)
 WIRING = ("grid", "in_channels", "out_channels", "strides")
 #: wiring a plugin may take (the builder passes it when the constructor has it): ``radar_channels`` = C_P of the
-#: radar BEV, for a plugin that needs ``radar_bev``
-OPTIONAL_WIRING = ("radar_channels",)
+#: radar BEV, for a plugin that needs ``radar_bev``; ``compress_kernel`` = the first kernel of the plugin's
+#: :class:`HeightCompression` (``model.compress_kernel``: 3 as in LXL, 1 in the small CPU preset)
+OPTIONAL_WIRING = ("radar_channels", "compress_kernel")
 
 
 def plugin_options(cls: type) -> tuple[tuple[str, ...], tuple[str, ...], bool]:
@@ -282,7 +283,7 @@ def check_view_transform_config(node: Mapping) -> type[ViewTransform]:
 
 def build_view_transform(
     cfg: Mapping, grid: Grid, in_channels: int, strides: Sequence[int], radar_channels: int | None = None,
-    **overrides
+    compress_kernel: int | None = None, **overrides
 ) -> ViewTransform:
     """The plugin a ``conf/view_transform/<name>.yaml`` node describes, wired to the image branch.
 
@@ -296,6 +297,8 @@ def build_view_transform(
             ``out_channels`` is among the overrides (tests, contract checks).
         strides: the image-feature strides of the levels.
         radar_channels: C_P of the radar BEV, passed to a plugin whose constructor takes ``radar_channels``.
+        compress_kernel: the first kernel of the height compression, passed to a plugin whose constructor takes
+            ``compress_kernel`` (None: the plugin's default, LXL's 3).
         **overrides: keyword arguments replacing the node's (e.g. ``impl="literal"``), and ``out_channels``.
     """
     kwargs = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
@@ -308,6 +311,8 @@ def build_view_transform(
             raise ValueError(f"view transform {cls.name!r} takes the radar BEV: build_view_transform needs "
                              "radar_channels (C_P)")
         kwargs["radar_channels"] = int(radar_channels)
+    if compress_kernel is not None and "compress_kernel" in inspect.signature(cls.__init__).parameters:
+        kwargs["compress_kernel"] = int(compress_kernel)
     return cls(grid=grid, in_channels=in_channels, out_channels=out_channels, strides=tuple(strides), **kwargs)
 
 

@@ -170,6 +170,7 @@ class CRNOccupancy(ViewTransform):
     Args:
         grid, in_channels, out_channels, strides: as :class:`ViewTransform`.
         num_convs: convs of the height compression (it reads 2 * in_channels per height bin).
+        compress_kernel: kernel of its first conv (wiring: ``model.compress_kernel``; 3 as in LXL).
         frustum_level: index into ``strides`` of the level whose frustum the points are voxelised into.
         occ_channels: width of the 3-D convs.
         occ_layers: number of 3x3x3 conv blocks.
@@ -190,7 +191,7 @@ class CRNOccupancy(ViewTransform):
 
     def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int, frustum_level: int,
                  occ_channels: int, occ_layers: int, occ_prior: float, occ_mask_radius: int | None, point_features,
-                 impl: str, cache_size: int) -> None:
+                 impl: str, cache_size: int, compress_kernel: int = 3) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
         if not 0 <= int(frustum_level) < self.num_levels:
             raise ValueError(f"view_transform.frustum_level {frustum_level}: expected an index into the "
@@ -204,7 +205,8 @@ class CRNOccupancy(ViewTransform):
         self.impl = self.lifter.impl
         self.occupancy_net = FrustumOccupancyNet(frustum_cell_channels(len(self.point_features)), int(occ_channels),
                                                  int(occ_layers), float(occ_prior), occ_mask_radius)
-        self.compress = HeightCompression(2 * in_channels, grid.nz, out_channels, num_convs)
+        self.compress = HeightCompression(2 * in_channels, grid.nz, out_channels, num_convs,
+                                          first_kernel=compress_kernel)
 
     def voxelize(self, inp: ViewTransformInput) -> torch.Tensor:
         """The radar cell inputs on the frustum of ``frustum_level``: (B, N, C_in, D, h, w) in the features' dtype."""

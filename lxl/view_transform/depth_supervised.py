@@ -53,6 +53,7 @@ class DepthSupervised(ViewTransform):
     Args:
         grid, in_channels, out_channels, strides: as :class:`ViewTransform`.
         num_convs: convs of the height compression.
+        compress_kernel: kernel of its first conv (wiring: ``model.compress_kernel``; 3 as in LXL).
         depth_loss_weight: weight of the depth loss (BEVDepth / CRN: 3.0).
         impl: ``"fast"`` (cached look-up table + one ``embedding_bag``, as ``depth_sampling``) or ``"literal"``
             (``grid_sample``); same numbers.
@@ -65,11 +66,11 @@ class DepthSupervised(ViewTransform):
     paper = "Sampling / Depth Supervise (Sec. IV-D)"
 
     def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int,
-                 depth_loss_weight: float, impl: str, cache_size: int) -> None:
+                 depth_loss_weight: float, impl: str, cache_size: int, compress_kernel: int = 3) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
         self.lifter = SamplingLift(grid, (DEPTH_WEIGHTED,), self.select_impl(impl), cache_size)
         self.impl = self.lifter.impl
-        self.compress = HeightCompression(in_channels, grid.nz, out_channels, num_convs)
+        self.compress = HeightCompression(in_channels, grid.nz, out_channels, num_convs, first_kernel=compress_kernel)
         self.depth_loss_weight = float(depth_loss_weight)
 
     def depth_targets(self, inp: ViewTransformInput):

@@ -64,6 +64,7 @@ class LSSSplat(ViewTransform):
 
     Args:
         num_convs: convs of the height compression.
+        compress_kernel: kernel of its first conv (wiring: ``model.compress_kernel``; 3 as in LXL).
         assist: the radar assistance (:mod:`lxl.view_transform.assist`): ``"none"`` (the paper's "Splatting / None"
             row), ``"occupancy"`` (``cat(V, V * O)`` before the height compression) or ``"depth_supervision"``
             (BEVDepth's radar depth loss on the depth net).
@@ -80,13 +81,13 @@ class LSSSplat(ViewTransform):
     paper = "Splatting / None (Sec. III-D, IV-D)"
 
     def __init__(self, grid: Grid, in_channels: int, out_channels: int, strides, num_convs: int, assist: str,
-                 depth_loss_weight: float, impl: str, cache_size: int) -> None:
+                 depth_loss_weight: float, impl: str, cache_size: int, compress_kernel: int = 3) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
         self.impl = self.select_impl(impl)
         self.use_assist(assist)
         self.depth_loss_weight = float(depth_loss_weight)
         self.compress = HeightCompression(assisted_channels(self.assist, in_channels), grid.nz, out_channels,
-                                          num_convs)
+                                          num_convs, first_kernel=compress_kernel)
         self.splatter = Splatter(grid, self.strides, self.impl, cache_size, self.name or "lss_splat")
 
     @property

@@ -41,6 +41,7 @@ class LXLOccupancy(ViewTransform):
 
     Args:
         num_convs: convs of the height compression.
+        compress_kernel: kernel of its first conv (wiring: ``model.compress_kernel``; 3 as in LXL).
         impl: ``"fast"`` (cached look-up table + one ``embedding_bag``) or ``"literal"`` (``grid_sample``).
         cache_size: calibrations kept by the look-up-table cache.
     """
@@ -51,11 +52,12 @@ class LXLOccupancy(ViewTransform):
     paper = "Sampling / 3D Occupancy Grids (Ours) (Sec. III-D, Fig. 3)"
 
     def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int, impl: str,
-                 cache_size: int) -> None:
+                 cache_size: int, compress_kernel: int = 3) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
         self.lifter = SamplingLift(grid, (DEPTH_WEIGHTED, OCCUPANCY), self.select_impl(impl), cache_size)
         self.impl = self.lifter.impl
-        self.compress = HeightCompression(2 * in_channels, grid.nz, out_channels, num_convs)
+        self.compress = HeightCompression(2 * in_channels, grid.nz, out_channels, num_convs,
+                                          first_kernel=compress_kernel)
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
         res = self.lifter(inp, occupancy=inp.radar_occupancy)  # voxels (B, 2C, Z, Y, X)

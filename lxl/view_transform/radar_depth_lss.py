@@ -88,6 +88,7 @@ class RadarDepthLSS(ViewTransform):
 
     Args:
         num_convs: convs of the height compression.
+        compress_kernel: kernel of its first conv (wiring: ``model.compress_kernel``; 3 as in LXL).
         radar_embed: channels of the radar encoder.
         value_features: point columns averaged into the third radar map: the first the dataset has is used (none:
             that map is 0).
@@ -105,7 +106,7 @@ class RadarDepthLSS(ViewTransform):
 
     def __init__(self, grid: Grid, in_channels: int, out_channels: int, strides, num_convs: int, radar_embed: int,
                  value_features: Sequence[str], assist: str, depth_loss_weight: float, impl: str,
-                 cache_size: int) -> None:
+                 cache_size: int, compress_kernel: int = 3) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
         self.impl = self.select_impl(impl)
         self.use_assist(assist)
@@ -113,7 +114,7 @@ class RadarDepthLSS(ViewTransform):
         self.depth_loss_weight = float(depth_loss_weight)
         self.depth_net = RadarGuidedDepthNet(in_channels, grid.depth_bins, len(self.strides), int(radar_embed))
         self.compress = HeightCompression(assisted_channels(self.assist, in_channels), grid.nz, out_channels,
-                                          num_convs)
+                                          num_convs, first_kernel=compress_kernel)
         self.splatter = Splatter(grid, self.strides, self.impl, cache_size, "radar_depth_lss")
 
     def value_column(self, point_features: Sequence[str]) -> int | None:

@@ -36,6 +36,7 @@ class Sampling(ViewTransform):
 
     Args:
         num_convs: convs of the height compression.
+        compress_kernel: kernel of its first conv (wiring: ``model.compress_kernel``; 3 as in LXL).
         impl: ``"fast"`` (cached look-up table + one ``embedding_bag``) or ``"literal"`` (``grid_sample``).
         cache_size: calibrations kept by the look-up-table cache.
     """
@@ -46,11 +47,11 @@ class Sampling(ViewTransform):
     paper = "Sampling / None (Sec. III-D)"
 
     def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int, impl: str,
-                 cache_size: int) -> None:
+                 cache_size: int, compress_kernel: int = 3) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
         self.lifter = SamplingLift(grid, (PLAIN,), self.select_impl(impl), cache_size)
         self.impl = self.lifter.impl
-        self.compress = HeightCompression(in_channels, grid.nz, out_channels, num_convs)
+        self.compress = HeightCompression(in_channels, grid.nz, out_channels, num_convs, first_kernel=compress_kernel)
 
     def lift(self, inp: ViewTransformInput) -> torch.Tensor:
         """(B, C_I, Z, Y, X) masked ``sum_l F_l`` summed over cameras."""
