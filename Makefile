@@ -7,8 +7,8 @@ STAMP := $(VENV)/.installed
 # The CPU build of torch 2.13.0 (pip takes the file this machine carries; see docs/stack.md).
 TORCH_SPEC ?= torch==2.13.0
 # The synthetic VoD dataset of the small preset (conf/experiment/small.yaml: 600 frames, half of the clips for
-# validation, seed 0, real camera size).
-DATA ?= data/synth_vod_600f_1936x1216_s0
+# validation, annotated within 24 m, seed 0, real camera size).
+DATA ?= data/synth_vod_600f_1936x1216_24.0m_s0
 SEEDS ?= 3
 JOBS ?= 2
 OUT ?= outputs/ablation_small
@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml
 # Main job: synthetic data -> image encoder pretraining (once, cached) -> ablation sweep (8 rows x $(SEEDS) seeds,
 # small preset, frozen features cached once) -> reports/ablation.md / .json / .png
 demo: $(STAMP)
-	$(BIN)/lxl-data synth --out $(DATA) --frames 600 --seed 0 --image-size 1936x1216 --set val_fraction=0.5
+	$(BIN)/lxl-data synth --out $(DATA) --frames 600 --seed 0 --image-size 1936x1216 --set val_fraction=0.5 --set max_range=24
 	$(BIN)/lxl-data check --root $(DATA) --dataset vod --split val --quiet
 	$(BIN)/lxl-sweep sweeps/ablation.yaml --preset small --seeds $(SEEDS) --launcher joblib --jobs $(JOBS) --output $(OUT)
 	$(BIN)/lxl-report sweeps/ablation.yaml --preset small --output $(OUT) --report reports/ablation.md --overwrite

@@ -9,6 +9,7 @@ defaults:
 synth:
   frames: 300
   seed: 0
+  max_range: 70.0           # m: objects are placed and annotated within this range of the radar (TJ4DRadSet's)
   image_size: [1280, 960]
 root: ${paths.data_dir}/synth_tj4d_${dataset.synth.frames}f_${dataset.synth.image_size.0}x${dataset.synth.image_size.1}_s${dataset.synth.seed}
 image_size: ${dataset.synth.image_size}

@@ -11,6 +11,7 @@ defaults:
 synth:
   frames: 300
   seed: 0
+  max_range: 50.0           # m: objects are placed and annotated within this range of the radar (VoD's)
   image_size: [1936, 1216]
 root: ${paths.data_dir}/synth_vod_${dataset.synth.frames}f_${dataset.synth.image_size.0}x${dataset.synth.image_size.1}_s${dataset.synth.seed}
 image_size: ${dataset.synth.image_size}

@@ -90,6 +90,9 @@ VOD_CAM_T_RADAR = np.array([
     [0.99390751, -0.01183297, 0.1095802, 1.44445002],
     [0.0, 0.0, 0.0, 1.0],
 ])
+#: the annotated range (m) of each dataset: objects are placed and labelled within it (the ``max_range`` knob's value
+#: where a config does not give one)
+DEFAULT_RANGE = {"vod": 50.0, "tj4d": 70.0}
 TJ4D_NATIVE_SIZE = (1280, 960)  # assumed, see lxl.data.readers.TJ4D
 TJ4D_P2 = np.array([[1110.42, 0.0, 625.197, 0.0], [0.0, 1110.32, 462.072, 0.0], [0.0, 0.0, 1.0, 0.0]])
 TJ4D_CAM_T_RADAR = np.array([
@@ -186,9 +189,12 @@ class SynthConfig:
     bridge_prob: float | None = None
     human_depictions: float | None = None
     human_depiction_radar: float | None = None
+    max_range: float | None = None  # m: None = the dataset's annotated range (VoD 50, TJ4D 70)
     version: int = 3  # bump when the generator's output changes
 
     def __post_init__(self) -> None:
+        if self.max_range is None:
+            object.__setattr__(self, "max_range", DEFAULT_RANGE.get(self.format, 50.0))  # (an unknown format fails below)
         missing = [k for k in KNOBS if getattr(self, k) is None]
         if missing:
             defaults = _world_defaults()
@@ -233,6 +239,7 @@ class SynthConfig:
             need(getattr(self, k) >= 0.0, k, ">= 0")
         need(self.moving_clutter_speed >= 0.3, "moving_clutter_speed", ">= 0.3 m/s")
         need(0.0 <= self.bridge_prob <= 1.0, "bridge_prob", "in [0, 1]")
+        need(10.0 <= self.max_range <= 150.0, "max_range", "in [10, 150] metres")
 
     @classmethod
     def from_node(cls, node: Mapping, format: str) -> SynthConfig:
@@ -250,17 +257,13 @@ class SynthConfig:
         keys = {f.name for f in dataclasses.fields(cls)} - {"format", "version"}
         for k in sorted(set(d) - keys):
             raise ConfigError(f"dataset.synth.{k}", f"one of {sorted(keys)}", "an unknown key")
-        for k in sorted(keys - set(d)):
+        for k in sorted(keys - set(d) - {"max_range"}):  # max_range: the format's range where not given
             raise ConfigError(f"dataset.synth.{k}", "a value (see conf/dataset/base/synth.yaml)", "nothing")
         return cls(format=format, **d)
 
     @property
     def native_size(self) -> tuple[int, int]:
         return VOD_NATIVE_SIZE if self.format == "vod" else TJ4D_NATIVE_SIZE
-
-    @property
-    def max_range(self) -> float:
-        return 50.0 if self.format == "vod" else 70.0
 
     @property
     def id_digits(self) -> int:
@@ -286,12 +289,15 @@ class SynthConfig:
         return p2, (VOD_CAM_T_RADAR if self.format == "vod" else TJ4D_CAM_T_RADAR).copy()
 
 
-#: the world's knobs: the fields a None value of which comes from conf/dataset/base/synth.yaml
-KNOBS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(SynthConfig) if f.default is None)
+#: the world's knobs: the fields a None value of which comes from conf/dataset/base/synth.yaml (``max_range``'s
+#: from the format: it differs between the datasets, so dataset/vod_synth.yaml and tj4d_synth.yaml give it)
+KNOBS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(SynthConfig)
+                               if f.default is None and f.name != "max_range")
 _KNOB_TYPES = {"frames": int, "seed": int, "format": str, "image_size": int, "jpeg_quality": int,
                "depth_downsample": int, "sequence_frames": int, "class_lateral_positions": bool,
                "grade_break": float, "version": int}
 _KNOB_TYPES.update({k: float for k in KNOBS if k not in _KNOB_TYPES})
+_KNOB_TYPES["max_range"] = float
 
 
 def split_ids(cfg: SynthConfig) -> tuple[list[str], list[str]]:
@@ -1299,8 +1305,12 @@ def _write_frame(root: Path, cfg: SynthConfig, i: int) -> None:
 MANIFEST = "synth_manifest.json"
 
 
-def _manifest_params(cfg: SynthConfig) -> dict:
-    return json.loads(json.dumps(asdict(cfg), sort_keys=True))
+def manifest_params(cfg: SynthConfig) -> dict:
+    """What ``synth_manifest.json`` records of ``cfg`` (JSON types; ``max_range`` only where it is not the format's)."""
+    d = asdict(cfg)
+    if d["max_range"] == DEFAULT_RANGE.get(cfg.format):  # the dataset's own range: as manifests before the knob
+        del d["max_range"]
+    return json.loads(json.dumps(d, sort_keys=True))
 
 
 def check_output_folder(root: str | Path, cfg: SynthConfig) -> bool:
@@ -1345,7 +1355,7 @@ def check_output_folder(root: str | Path, cfg: SynthConfig) -> bool:
             have = None
         if not isinstance(have, dict):
             raise refuse(manifest, "manifest", "the JSON object written by lxl-data synth", "something else")
-        want = _manifest_params(cfg)
+        want = manifest_params(cfg)
         if have != want:
             diff = ", ".join(f"{k}={have.get(k)!r} (not {want.get(k)!r})"
                              for k in sorted(set(have) | set(want)) if have.get(k) != want.get(k))
@@ -1380,7 +1390,7 @@ def generate_dataset(root: str | Path, cfg: SynthConfig, progress: bool = True, 
     manifest = root / MANIFEST
     if not check_output_folder(root, cfg):
         root.mkdir(parents=True, exist_ok=True)
-        write_bytes_atomic(manifest, (json.dumps(asdict(cfg), sort_keys=True) + "\n").encode())
+        write_bytes_atomic(manifest, (json.dumps(manifest_params(cfg), sort_keys=True) + "\n").encode())
     for d in layout.dirs():
         d.mkdir(parents=True, exist_ok=True)
     if cfg.format == "vod":  # the release symlinks labels, images and poses into every radar folder

@@ -43,13 +43,14 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from lxl.data.synthetic import manifest_params
 from lxl.errors import ConfigError, DataFormatError
 from lxl.harness import checkpoint as ckpt
 from lxl.harness.config import resolved_container  # (importing lxl.harness.config registers resolvers and schema)
@@ -208,7 +209,7 @@ def job_of(cfg: DictConfig) -> PretrainJob:
                         image_size=tuple(int(v) for v in d["image_size"]))
     semantic = {k: v for k, v in recipe.items() if k not in NON_SEMANTIC}
     semantic["data"] = {k: v for k, v in d.items() if k != "root"}
-    payload = {"version": VERSION, "recipe": semantic, "image": image, "manifest": asdict(synth)}
+    payload = {"version": VERSION, "recipe": semantic, "image": image, "manifest": manifest_params(synth)}
     h = hashlib.sha1(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
     cache = full.paths.get("cache_dir")
     cache = Path(str(cache)).expanduser() if cache else default_cache_dir()
@@ -485,7 +486,7 @@ def provenance(job: PretrainJob, train_set: PretrainData, val_set: PretrainData,
     return {"created_by": "lxl-pretrain", "lxl_version": __version__, "git_commit": git_commit(),
             "lxl_pretrain": {
                 "hash": job.hash, "task": TASK, "classes": list(r["classes"]),
-                "dataset": {"generator": "lxl.data.synthetic.generate_dataset", "manifest": asdict(job.synth),
+                "dataset": {"generator": "lxl.data.synthetic.generate_dataset", "manifest": manifest_params(job.synth),
                             "seed": job.synth.seed, "frames": job.synth.frames, "train_frames": len(train_set),
                             "val_frames": len(val_set), "image_size": list(job.synth.image_size),
                             "image_scale": float(r["data"]["image_scale"]),

@@ -253,3 +253,44 @@ def test_depth_map_is_the_depth_of_what_the_image_shows():
     exact = np.array(exact)
     assert len(exact) >= 5 and np.mean(loose) > 0.9
     assert np.mean(exact <= 1 / 512 + 1e-4) > 0.9, exact  # the quantisation of metres x 256
+
+
+def _label_ranges(cfg: SynthConfig) -> tuple[list[float], int]:
+    """(range of every annotated object from the camera, objects in the frames' worlds)."""
+    ranges, objects = [], 0
+    for i in range(cfg.frames):
+        objects += len(frame_scene(cfg, i).objects)
+        for line in generate_frame(cfg, i)["label"].splitlines():
+            f = line.split()
+            if f[0] != "DontCare":
+                ranges.append(float(np.hypot(float(f[11]), float(f[13]))))  # camera x (right) and z (ahead)
+    return ranges, objects
+
+
+def test_max_range_bounds_where_objects_are_placed_and_annotated():
+    near = SynthConfig(**dict(SMALL, frames=40, max_range=20.0))
+    far = SynthConfig(**dict(SMALL, frames=40))
+    assert far.max_range == 50.0 and SynthConfig(**dict(SMALL, frames=1, format="tj4d")).max_range == 70.0
+    r_near, n_near = _label_ranges(near)
+    r_far, n_far = _label_ranges(far)
+    # the camera sits ~1.5 m from the radar: an object annotated within 20 m of the radar is within 21.6 m of it
+    assert len(r_near) > 60 and max(r_near) < 21.6
+    assert sum(r > 21.6 for r in r_far) > 0.4 * len(r_far)  # the default world annotates beyond it
+    # as many objects per clip as the default world: a nearer world is a denser one, not an emptier one
+    assert 0.7 < n_near / n_far < 1.3
+
+
+def test_max_range_is_in_the_manifest_only_where_it_is_not_the_datasets_own(tmp_path):
+    import json
+
+    from lxl.data.synthetic import MANIFEST, manifest_params
+
+    assert "max_range" not in manifest_params(SynthConfig(**dict(SMALL, frames=1)))
+    near = SynthConfig(**dict(SMALL, frames=1, max_range=24.0))
+    root = generate_dataset(tmp_path / "n", near, progress=False)
+    assert json.loads((root / MANIFEST).read_text())["max_range"] == 24.0
+    import pytest
+
+    from lxl.errors import DataFormatError
+    with pytest.raises(DataFormatError, match=r"one generated with max_range=24\.0 \(not None\)"):
+        generate_dataset(root, SynthConfig(**dict(SMALL, frames=1)), progress=False)
