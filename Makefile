@@ -18,7 +18,7 @@ OUT ?= outputs/ablation_small
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet "$(TORCH_SPEC)"
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	$(BIN)/python -m pip install --quiet -e ".[dev,deploy]"
 	touch $(STAMP)
 
 # Main job: synthetic data -> image encoder pretraining (once, cached) -> ablation sweep (8 rows x $(SEEDS) seeds,

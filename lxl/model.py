@@ -145,6 +145,15 @@ class CameraBranch(nn.Module):
         levels = self.encoder(x.flatten(0, 1))  # (B, N, 3, H, W) -> (B*N, 3, H, W)
         return [f.unflatten(0, (b, n)) for f in levels]  # (B*N, C, h, w) -> (B, N, C, h, w)
 
+    def image_shape(self, batch: Batch, levels: list[torch.Tensor]) -> tuple[int, int]:
+        """(H, W) of the padded image: the batch's images', or without them (a training batch of cached features)
+        the first level's cells times its stride (the collate pads to a multiple of the largest stride)."""
+        if batch.images is not None:
+            return tuple(batch.images.shape[-2:])
+        s = int(self.encoder.strides[0])
+        h, w = levels[0].shape[-2:]
+        return int(h) * s, int(w) * s
+
     def true_depth(self, batch: Batch, levels: list[torch.Tensor]) -> tuple[torch.Tensor, ...]:
         """Per level (B, N, D, h_l, w_l) one-hot true depth from the batch's depth maps (:func:`true_depth_levels`)."""
         if batch.depth_maps is None or batch.depth_map_sizes is None:
@@ -152,7 +161,7 @@ class CameraBranch(nn.Module):
                              "depth maps (Batch.depth_maps; the data pipeline loads them for it from a dataset that "
                              "has them, a synthetic one)")
         return true_depth_levels(batch.depth_maps, batch.depth_map_sizes, batch.image_sizes,
-                                 tuple(batch.images.shape[-2:]), [tuple(f.shape[-2:]) for f in levels],
+                                 self.image_shape(batch, levels), [tuple(f.shape[-2:]) for f in levels],
                                  self.view_transform.grid)
 
     def predict_depth(self, levels: list[torch.Tensor]):
@@ -168,7 +177,7 @@ class CameraBranch(nn.Module):
         depth, logits = self.predict_depth(levels)
         true_depth = self.true_depth(batch, levels) if TRUE_DEPTH in self.view_transform.needs else None
         inp = ViewTransformInput(
-            image_feats=tuple(levels), image_shape=tuple(batch.images.shape[-2:]), img_T_radar=batch.img_T_radar,
+            image_feats=tuple(levels), image_shape=self.image_shape(batch, levels), img_T_radar=batch.img_T_radar,
             depth=depth, depth_logits=logits, radar_occupancy=occupancy, radar_points=batch.points,
             radar_points_mask=batch.points_mask, point_features=batch.point_features, true_depth=true_depth,
             radar_bev=radar_bev,

@@ -174,6 +174,12 @@ class Trainer:
         if self.tc.feature_cache and self.features is None:
             log.info("trainer.feature_cache=%s: a radar-only model has no image features to cache",
                      self.tc.feature_cache)
+        self.train_collate = self.collate
+        if self.features is not None:  # training reads the cached features: its frames need no image decoded
+            reader = copy.copy(self.train_set.reader)
+            reader.images = False  # the image size then comes from the file's header
+            self.train_set.reader = reader
+            self.train_collate = Collate(tuple(cfg.dataset.classes), with_images=False)
         self.net = self.model
         if self.dist.world > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
@@ -193,6 +199,7 @@ class Trainer:
         self.scaler = torch.amp.GradScaler("cuda") if (self.autocast == torch.float16 and
                                                        self.device.type == "cuda") else None
         self.state = TrainState()
+        self.last_val: tuple[int, list] | None = None  # (epoch, predictions) of the last epoch's validation
         # The model's BEV flips draw from the global RNG; building a model (and its plugin) draws from it too, a
         # different amount per model. Reseeding here gives every model of one seed the same flips, step for step,
         # as the data order and point flips already are (they have their own generators): the rows of a sweep
@@ -257,7 +264,7 @@ class Trainer:
                                bs, start_batch)
         g = torch.Generator().manual_seed(int(self.cfg.seed) * 7919 + epoch)  # worker seeds, not the global RNG
         return DataLoader(self.train_set, batch_size=bs, sampler=sampler, num_workers=int(self.tc.num_workers),
-                          collate_fn=self.collate, generator=g, persistent_workers=False)
+                          collate_fn=self.train_collate, generator=g, persistent_workers=False)
 
     def val_loader(self) -> DataLoader:
         return DataLoader(self.val_set, batch_size=int(self.tc.eval_batch_size), shuffle=False,
@@ -307,10 +314,12 @@ class Trainer:
         bar.close()
         return {k: v / max(n, 1) for k, v in sums.items()}
 
-    def validate(self, breakdowns: bool = False, out_dir: Path | None = None):
-        """Official metrics on the validation split (rank 0); returns (metrics, predictions)."""
-        preds = predict_split(self.model, self.with_features(self.val_loader()), self.val_set.reader, self.device,
-                              progress=self.progress, autocast_dtype=self.autocast)
+    def validate(self, breakdowns: bool = False, out_dir: Path | None = None, preds=None):
+        """Official metrics on the validation split (rank 0); returns (metrics, predictions). ``preds``: the
+        current model's predictions of the split, when already made (they are then only evaluated)."""
+        if preds is None:
+            preds = predict_split(self.model, self.with_features(self.val_loader()), self.val_set.reader,
+                                  self.device, progress=self.progress, autocast_dtype=self.autocast)
         kw = {}
         if breakdowns:
             kw = {"distance_bins": list(self.tc.distance_bins) if self.tc.distance_bins else None,
@@ -363,7 +372,9 @@ class Trainer:
             last_epoch = s.epoch == epochs or done
             val_every = int(self.tc.val_every)
             if self.dist.main and ((val_every and s.epoch % val_every == 0) or last_epoch):
-                metrics, _ = self.validate()
+                metrics, preds = self.validate()
+                # the last epoch's predictions, kept for the final evaluation when this epoch is the best one
+                self.last_val = (s.epoch, preds) if last_epoch else None
                 score = mn.primary_score(metrics, self.protocol)
                 summary.update({f"{r}/mAP_3d": round(float(metrics[r][mn.map_key(mn.METRIC_3D)]), 2)
                                 for r in mn.PROTOCOL_REGIONS[self.protocol]})
@@ -415,10 +426,16 @@ class Trainer:
         if not self.dist.main:
             return {}
         best = self.ckpt_dir / ckpt.BEST
-        if best.exists():
+        last = self.last_val
+        reuse = last is not None and last[0] == s.best_epoch  # the model in memory is the best checkpoint's
+        if best.exists() and not reuse:
             self.model.load_state_dict(ckpt.load(best, map_location=self.device)["model"])
+        if reuse:
+            log.info("final evaluation: the predictions of epoch %d, the best checkpoint's (not predicted again)",
+                     s.best_epoch)
         pred_dir = self.run_dir / "predictions"
-        metrics, preds = self.validate(breakdowns=True, out_dir=pred_dir)
+        metrics, preds = self.validate(breakdowns=True, out_dir=pred_dir, preds=last[1] if reuse else None)
+        self.last_val = None
         metrics[mn.META]["valid_box_filter"] = bool(self.cfg.evaluation.valid_box_filter)
         final = {**metrics, "losses": {k: v for k, v in losses.items() if k.startswith("loss/")},
                  "best_epoch": s.best_epoch, "epochs": s.epoch, "steps": s.global_step, "config_hash": self.hash}

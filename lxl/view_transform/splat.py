@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from einops import rearrange
 
 from lxl.geometry.grid import Grid
+from lxl.geometry.linalg import inverse_4x4
 from lxl.view_transform.cache import CalibrationCache
 
 
@@ -52,7 +53,7 @@ def frustum_points(grid: Grid, img_T_radar: torch.Tensor, level_shapes: Sequence
     Returns:
         Per level (B, N, D, h_l, w_l, 3) float32 radar ``(x, y, z)``.
     """
-    radar_T_img = torch.linalg.inv(img_T_radar.detach().to(torch.float64)).to(torch.float32)  # (B, N, 4, 4)
+    radar_T_img = inverse_4x4(img_T_radar.detach().to(torch.float64)).to(torch.float32)  # (B, N, 4, 4); exports
     out = []
     for shape, s in zip(level_shapes, strides):
         hom = create_frustum(grid, shape, s, device=img_T_radar.device)  # (D, h, w, 4)
@@ -106,7 +107,11 @@ def pool_literal(grid: Grid, image_feats: Sequence[torch.Tensor], depth: Sequenc
         lifted = d.to(f.dtype)[..., None] * rearrange(f, "b n c h w -> b n 1 h w c")  # (B, N, D, h, w, C)
         flat, valid = voxelise(p, grid)  # (B, N, D, h, w)
         bag = torch.where(valid, flat + frame * v, b * v)  # (B, N, D, h, w): row of the output
-        out = out.index_add(0, bag.reshape(-1), lifted.reshape(-1, c))  # (B*N*D*h*w, C) rows summed into voxels
+        rows, vals = bag.reshape(-1), lifted.reshape(-1, c)  # (B*N*D*h*w,), (B*N*D*h*w, C)
+        if torch.onnx.is_in_onnx_export():  # the exporter has no index_add with repeated rows; ScatterElements-add
+            out = out.scatter_add(0, rows[:, None].expand(-1, c), vals)
+        else:
+            out = out.index_add(0, rows, vals)  # rows summed into voxels
     # (B*V, C) -> (B, C, Z, Y, X), dropping the outside row; V is z-major as in Grid.voxel_centres
     return rearrange(out[:-1], "(b z y x) c -> b c z y x", b=b, z=grid.nz, y=grid.ny, x=grid.nx)
 

@@ -92,6 +92,24 @@ def test_model_output_from_cached_features_matches_the_image_path(setup):
         torch.testing.assert_close(g, r, rtol=2e-3, atol=2e-3)
 
 
+def test_a_batch_of_cached_features_needs_no_images(setup):
+    """Training reads no image when the features are cached: the lift's padded image shape then comes from the
+    first level (its cells x its stride), and the image BEV is the one computed with the images in the batch."""
+    import dataclasses
+
+    tmp, cfg, model, batches, ids = setup
+    cache = FeatureCache.ensure(cfg, model.camera.encoder, lambda: batches, ids, tmp / "cache", "fp16")
+    model.eval()
+    with_images = cache.attach(batches[1])
+    without = dataclasses.replace(with_images, images=None)
+    levels = model.camera.encode(without)
+    assert model.camera.image_shape(without, levels) == tuple(batches[1].images.shape[-2:])
+    with torch.no_grad():
+        a = model.features(with_images)[0]
+        b = model.features(without)[0]
+    torch.testing.assert_close(b.bev, a.bev, rtol=0, atol=0)
+
+
 def test_an_entry_is_computed_once_and_its_key_follows_what_the_features_depend_on(setup):
     tmp, cfg, model, batches, ids = setup
     calls = []

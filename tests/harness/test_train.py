@@ -183,6 +183,23 @@ def test_lxl_eval_reproduces_the_final_metrics(smoke_run, tmp_path, lxl_env):
     assert "final/entire_area/mAP_3d" in runs[0].data.metrics
 
 
+def test_the_final_evaluation_reuses_the_best_epochs_predictions_and_equals_lxl_eval(tmp_path, smoke_data, lxl_env):
+    out = tmp_path / "r"
+    p = train(smoke_args(out, smoke_data, "trainer.val_every=0"), lxl_env)  # validated after the last epoch only
+    log = p.stdout + p.stderr + (out / "train.log").read_text()
+    assert "final evaluation: the predictions of epoch 2, the best checkpoint's" in log
+    ev = tmp_path / "eval"
+    q = subprocess.run([PY, "-m", "lxl.harness.evaluate", f"checkpoint={out}/checkpoints/best.pt",
+                        f"paths.output_dir={ev}", f"paths.root={ev}"], env=lxl_env, capture_output=True, text=True,
+                       timeout=600)
+    assert q.returncode == 0, q.stderr[-3000:]
+    a = json.loads((out / "final_metrics.json").read_text())
+    b = json.loads((ev / "final_metrics.json").read_text())
+    assert a["entire_area"] == b["entire_area"] and a["roi"] == b["roi"]
+    for f in sorted(x.name for x in (out / "predictions").iterdir()):
+        assert (ev / "predictions" / f).read_text() == (out / "predictions" / f).read_text()
+
+
 @pytest.mark.parametrize("arg,needle", [(None, "checkpoint: expected the path of a checkpoint"),
                                         ("checkpoint={tmp}/nope.pt", "nope.pt: no such checkpoint"),
                                         ("checkpoint={tmp}", "an existing checkpoint file"),

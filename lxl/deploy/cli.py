@@ -1,0 +1,116 @@
+"""``lxl-export``: write a trained LXL / LXL-R checkpoint as ONNX and check onnxruntime against torch on a frame.
+
+    lxl-export outputs/<run>/checkpoints/best.pt --out lxl.onnx [--frame ID] [--split val] [--dataset-root DIR]
+
+The model and data settings come from the config stored in the checkpoint. The graph is traced on one frame of the
+checkpoint's dataset (``--frame``, default the split's first): its image size becomes the graph's; the calibration
+is an input (:mod:`lxl.deploy.onnx` says where the graph starts and ends). After writing, the frame is run through
+onnxruntime and torch and the command prints the largest relative difference of the head maps and whether the
+detections agree; it fails (exit 1) beyond ``--tolerance``. An existing ``--out`` is never overwritten.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from lxl.errors import ConfigError, DataFormatError
+
+
+def _parser() -> argparse.ArgumentParser:
+    from lxl import __version__
+
+    ap = argparse.ArgumentParser(prog="lxl-export", description=__doc__.split("\n")[0])
+    ap.add_argument("--version", action="version", version=f"lxl {__version__}")
+    ap.add_argument("checkpoint", help="an lxl-train checkpoint (e.g. outputs/<run>/checkpoints/best.pt)")
+    ap.add_argument("--out", required=True, help="the ONNX file to write (must not exist)")
+    ap.add_argument("--split", default="val", help="split of the checkpoint's dataset the example frame is from")
+    ap.add_argument("--frame", default=None, help="frame id of the example frame (default: the split's first)")
+    ap.add_argument("--dataset-root", default=None, help="the dataset's folder, if not the checkpoint's")
+    ap.add_argument("--tolerance", type=float, default=1e-4, help="largest relative difference accepted")
+    return ap
+
+
+def load(checkpoint: str | Path, dataset_root: str | None = None):
+    """(model in eval mode, its config) of an lxl-train checkpoint."""
+    from omegaconf import OmegaConf, open_dict
+
+    from lxl.build import build_model
+    from lxl.harness import checkpoint as ckpt
+    from lxl.harness.config import upgrade_stored_config
+
+    path = Path(checkpoint).expanduser()
+    if not path.is_file():
+        raise ConfigError("checkpoint", "an existing checkpoint file", f"{path}: no such checkpoint")
+    try:
+        c = ckpt.load(path)
+    except ValueError as e:
+        raise ConfigError("checkpoint", "an lxl checkpoint (written by lxl-train)", str(e)) from None
+    if "config" not in c or "model" not in c:
+        raise ConfigError("checkpoint", "an lxl training checkpoint (with its model and config)", str(path))
+    cfg = upgrade_stored_config(OmegaConf.create(c["config"]))
+    if dataset_root:
+        with open_dict(cfg):
+            cfg.dataset.root, cfg.dataset.synth = str(dataset_root), None
+    model = build_model(cfg)
+    model.load_state_dict(c["model"])
+    return model.eval(), cfg
+
+
+def example_batch(cfg, split: str, frame: str | None):
+    """A batch of the one frame (``frame``, else the split's first), as lxl-eval loads it."""
+    from lxl.data.pipeline import build_dataset, feature_stats
+    from lxl.data.torch_data import Collate
+
+    ds = build_dataset(cfg, split, False, feature_stats(cfg))
+    ids = list(ds.reader.frame_ids)
+    if not ids:
+        raise ConfigError("--split", "a split with frames", f"{split}: empty")
+    if frame is not None and frame not in ids:
+        raise ConfigError("--frame", f"a frame id of split {split!r} (e.g. {ids[0]})", frame)
+    i = ids.index(frame) if frame is not None else 0
+    return Collate(tuple(cfg.dataset.classes), with_images=ds.reader.images)([ds[i]])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    out = Path(args.out).expanduser()
+    try:
+        if out.exists() or out.is_symlink():
+            raise ConfigError("--out", "a path where no file exists (lxl-export never overwrites)", str(out))
+        try:
+            import onnx  # noqa: F401
+            import onnxruntime  # noqa: F401
+        except ImportError:
+            raise ConfigError("lxl-export", "onnx and onnxruntime installed (pip install 'lxl[deploy]')",
+                              "not installed") from None
+        from lxl.deploy.onnx import TASK_FIELDS, ExportError, OnnxDetector, export, max_relative_error, \
+            torch_task_outputs
+
+        model, cfg = load(args.checkpoint, args.dataset_root)
+        batch = example_batch(cfg, args.split, args.frame)
+        try:
+            spec = export(model, batch, out, metadata={"checkpoint": str(Path(args.checkpoint).resolve()),
+                                                       "view_transform": str(cfg.view_transform.name),
+                                                       "model": str(cfg.model.name)})
+        except ExportError as e:
+            raise ConfigError("checkpoint", "a model lxl-export writes", str(e)) from None
+    except (ConfigError, DataFormatError) as e:
+        print(f"lxl-export: error: {e}", file=sys.stderr, flush=True)
+        return 2
+    det = OnnxDetector(out, model)
+    got, ref = det.task_outputs(batch), torch_task_outputs(model, batch)
+    err = max_relative_error([getattr(o, f) for o in got for f in TASK_FIELDS],
+                             [getattr(o, f) for o in ref for f in TASK_FIELDS])
+    a, b = det.model.head.predict(got)[0], model.head.predict(ref)[0]
+    same = a.labels.tolist() == b.labels.tolist() and len(a.scores) == len(b.scores)
+    print(f"lxl-export: wrote {out} ({out.stat().st_size / 1e6:.1f} MB; inputs {', '.join(spec.inputs)}; "
+          f"image {spec.image_shape}); frame {batch.frame_ids[0]}: max relative difference onnxruntime vs torch "
+          f"{err:.2e}, detections {len(a.scores)} vs {len(b.scores)} ({'same' if same else 'DIFFERENT'} labels)",
+          flush=True)
+    return 0 if err <= args.tolerance and same else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

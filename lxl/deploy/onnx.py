@@ -1,0 +1,269 @@
+"""ONNX export of LXL and LXL-R, and an onnxruntime detector with the same interface as the torch one.
+
+Where the graph starts and ends:
+
+* **Before the graph** (torch, :func:`graph_inputs`): the radar points' hard pillarisation
+  (:func:`lxl.radar.hard_pillarize`: sorting points into at most T slots of at most M pillars is a data-dependent
+  loop that ONNX has no operator for). Its output, ``pillar_points`` (M, T, F), ``num_points`` (M,) and
+  ``pillar_coords`` (M, 4), is the graph's radar input, with M dynamic.
+* **In the graph**: the pillar feature net, the scatter onto the BEV canvas, SECOND + FPN, the radar occupancy net,
+  for LXL the image backbone + neck (from the uint8 image, normalised in the graph), the depth net, the view
+  transform, the fusion, and the CenterPoint head's convolutions.
+* **After the graph** (torch, :meth:`OnnxDetector.predict`): the head's decoding, score threshold and circle NMS
+  (``CenterHead.predict``), on the graph's raw maps: per task ``heatmap`` (logits), ``reg``, ``height``, ``dim``,
+  ``rot``.
+
+The view transform is exported with its ``literal`` implementation (the ``grid_sample`` / ``index_add`` formula the
+fast path is tested against): the fast path's look-up tables are a cache keyed on the calibration, computed in
+Python, which a graph cannot hold. So the calibration ``img_T_radar`` (1, N, 4, 4) is a **graph input**, and a
+new calibration needs no re-export; the image size is fixed by the export (the graph's image input has the padded
+shape of the example batch). Batch size is 1.
+
+What exports: LXL-R, and LXL with ``sampling``, ``depth_sampling``, ``depth_supervised``, ``lxl_occupancy``,
+``lss_splat`` (without radar assistance) (:data:`EXPORTABLE`). Refused with one line
+(:func:`check_exportable`): plugins that read the radar points inside the lift (``crn_occupancy``'s frustum
+voxelisation, ``radar_depth_lss``'s sparse depth maps, a ``depth_supervision`` assistance), the radar BEV
+(``deformable_attention``'s radar queries) or the true depth (``oracle_depth``, an oracle of synthetic data), and
+those in :data:`NOT_EXPORTED` (``oft``: its trace did not finish; ``deformable_attention``: not checked yet).
+``depth_supervised`` reads the radar points only for its training loss, which the graph leaves out.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from lxl.head.centerpoint import TaskOutput
+from lxl.model import Detector
+from lxl.types import Batch, Detections
+from lxl.view_transform.base import (
+    DEPTH_SUPERVISION,
+    RADAR_BEV,
+    RADAR_POINTS,
+    TRUE_DEPTH,
+    ViewTransformInput,
+)
+
+#: the view transforms whose LXL exports (LXL-R always does)
+EXPORTABLE = ("sampling", "depth_sampling", "depth_supervised", "lxl_occupancy", "lss_splat")
+#: why a plugin whose inputs would allow it does not export (measured)
+NOT_EXPORTED = {"oft": "tracing its integral-image box sums did not finish in 100 s and 4 GB at the smoke preset",
+                "deformable_attention": "not checked for export yet"}
+#: the maps of one head task, in the graph's output order
+TASK_FIELDS = ("heatmap", "reg", "height", "dim", "rot")
+#: ONNX opset of the export (GridSample on 5-D inputs, the depth volume's trilinear taps, needs 20)
+OPSET = 20
+#: plugins whose radar-point input is used only by a training loss (the graph leaves the loss out)
+LOSS_ONLY_POINTS = frozenset({"depth_supervised"})
+
+
+class ExportError(ValueError):
+    """A model the exporter cannot write (one line: what and why)."""
+
+
+def check_exportable(model: Detector) -> None:
+    """Raise :class:`ExportError` for a model whose graph cannot be exported (see the module docstring)."""
+    if model.camera is None:
+        return
+    vt = model.camera.view_transform
+    name = vt.name or type(vt).__name__
+    needs = set(vt.needs)
+    if name in LOSS_ONLY_POINTS:
+        needs.discard(RADAR_POINTS)
+    if getattr(vt, "assist", None) == DEPTH_SUPERVISION:
+        raise ExportError(f"view_transform.assist=depth_supervision ({name}): the lift reads the radar points; "
+                          f"exportable: LXL-R and {', '.join(EXPORTABLE)} without it")
+    blocked = sorted(needs & {RADAR_POINTS, RADAR_BEV, TRUE_DEPTH})
+    if blocked or name not in EXPORTABLE:
+        why = f"its lift reads {', '.join(blocked)}" if blocked else NOT_EXPORTED.get(name, "not checked for export")
+        raise ExportError(f"view_transform={name}: not exportable ({why}); exportable: LXL-R and "
+                          f"{', '.join(EXPORTABLE)}")
+
+
+def literal_copy(model: Detector) -> Detector:
+    """A copy of ``model`` in eval mode whose view transform runs its ``literal`` implementation (same weights)."""
+    m = copy.deepcopy(model).eval()
+    if m.camera is not None:
+        vt = m.camera.view_transform
+        if "literal" in getattr(vt, "impls", ()):
+            vt.impl = "literal"
+            for part in ("lifter", "splatter"):
+                if hasattr(vt, part):
+                    getattr(vt, part).impl = "literal"
+    return m
+
+
+class DetectorGraph(nn.Module):
+    """The exported part of a :class:`~lxl.model.Detector` (batch 1): pillars (and image, calibration) in, the
+    head's raw maps out, flattened task by task in :data:`TASK_FIELDS` order."""
+
+    def __init__(self, model: Detector, image_shape: tuple[int, int] | None) -> None:
+        super().__init__()
+        self.model = model
+        self.image_shape = image_shape
+
+    def forward(self, pillar_points: torch.Tensor, num_points: torch.Tensor, pillar_coords: torch.Tensor,
+                images: torch.Tensor | None = None, image_sizes: torch.Tensor | None = None,
+                img_T_radar: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
+        m = self.model
+        radar = m.radar
+        feats = radar.pillars.pfn(pillar_points, num_points, pillar_coords)  # (M, C)
+        canvas = radar.pillars.scatter(feats, pillar_coords, 1)  # (1, C, ny, nx)
+        radar_bev = radar.neck(radar.backbone(canvas))
+        occupancy = m.occupancy(radar_bev) if m.occupancy is not None else None
+        bev = radar_bev
+        if m.camera is not None:
+            cam = m.camera
+            b, n = images.shape[:2]
+            from lxl.data.torch_data import normalize_images
+
+            x = normalize_images(images, image_sizes, cam.image_mean, cam.image_std)
+            levels = [f.unflatten(0, (b, n)) for f in cam.encoder(x.flatten(0, 1))]
+            depth, logits = cam.predict_depth(levels)
+            vt = cam.view_transform
+            inp = ViewTransformInput(
+                image_feats=tuple(levels), image_shape=self.image_shape, img_T_radar=img_T_radar, depth=depth,
+                depth_logits=logits, radar_occupancy=occupancy, radar_points=None, radar_points_mask=None,
+                point_features=(), true_depth=None, radar_bev=None,
+            ).restrict(vt.needs)
+            image_bev = _image_bev(vt, inp)
+            bev = m.fusion(image_bev, radar_bev)
+        outs = m.head(bev)
+        return tuple(getattr(o, f) for o in outs for f in TASK_FIELDS)
+
+
+def _image_bev(vt, inp: ViewTransformInput) -> torch.Tensor:
+    """The plugin's BEV; for a plugin whose radar points feed only its training loss, its lift and compression
+    without the loss (the loss needs the points, which the graph does not take)."""
+    if vt.name in LOSS_ONLY_POINTS:
+        return vt.compress(vt.lifter(inp).folded)
+    return vt(inp).bev
+
+
+@dataclass(frozen=True)
+class GraphSpec:
+    """What an exported graph takes and gives (also written into the ONNX file's metadata)."""
+
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    tasks: tuple[str, ...]
+    image_shape: tuple[int, int] | None
+
+
+def graph_inputs(model: Detector, batch: Batch) -> dict[str, torch.Tensor]:
+    """The graph's inputs for a batch of one frame: the pillarisation (torch, outside the graph) and, for LXL, the
+    image, its size and the calibration."""
+    if batch.batch_size != 1:
+        raise ExportError(f"the exported graph takes one frame, got a batch of {batch.batch_size}")
+    p = model.radar.pillars.pillarize(batch.points, batch.points_mask)
+    out = {"pillar_points": p.points.float(), "num_points": p.num_points.long(), "pillar_coords": p.coords.long()}
+    if model.camera is not None:
+        if batch.images is None:
+            raise ExportError("an LXL graph needs the batch's images (Batch.images is None)")
+        out.update(images=batch.images, image_sizes=batch.image_sizes.long(), img_T_radar=batch.img_T_radar.float())
+    return out
+
+
+def spec_of(model: Detector, batch: Batch) -> GraphSpec:
+    inputs = tuple(graph_inputs(model, batch))
+    tasks = tuple("+".join(t) for t in model.head.tasks)  # a task's classes, e.g. "Car"
+    outputs = tuple(f"{t}.{f}" for t in tasks for f in TASK_FIELDS)
+    shape = tuple(int(v) for v in batch.images.shape[-2:]) if model.camera is not None else None
+    return GraphSpec(inputs=inputs, outputs=outputs, tasks=tasks, image_shape=shape)
+
+
+def export(model: Detector, batch: Batch, path: str | Path, metadata: dict[str, str] | None = None) -> GraphSpec:
+    """Write ``model`` (LXL or LXL-R) as ONNX to ``path`` (atomically), traced on ``batch`` (one frame).
+
+    Raises:
+        ExportError: a model or batch the exporter does not take (one line).
+    """
+    import onnx
+
+    from lxl.io import write_bytes_atomic
+
+    check_exportable(model)
+    m = literal_copy(model)
+    spec = spec_of(m, batch)
+    inputs = graph_inputs(m, batch)
+    graph = DetectorGraph(m, spec.image_shape).eval()
+    dynamic = {"pillar_points": {0: "pillars"}, "num_points": {0: "pillars"}, "pillar_coords": {0: "pillars"}}
+    import io
+
+    buf = io.BytesIO()
+    with torch.no_grad():
+        torch.onnx.export(graph, tuple(inputs.values()), buf, input_names=list(spec.inputs),
+                          output_names=list(spec.outputs), dynamic_axes=dynamic, opset_version=OPSET,
+                          dynamo=False)
+    proto = onnx.load_from_string(buf.getvalue())
+    meta = {"lxl_graph": "lxl.deploy.onnx", "tasks": ",".join(spec.tasks),
+            "image_shape": "" if spec.image_shape is None else "x".join(map(str, spec.image_shape)),
+            **(metadata or {})}
+    for k, v in meta.items():
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = k, str(v)
+    write_bytes_atomic(Path(path), proto.SerializeToString())
+    return spec
+
+
+class OnnxDetector:
+    """An exported graph run by onnxruntime, decoded by the torch model's own head (``predict`` as
+    :meth:`lxl.model.Detector.predict`).
+
+    Args:
+        path: the ONNX file.
+        model: the torch detector it was exported from (its pillarisation and head decoding run here; its weights
+            are not used).
+        threads: onnxruntime's intra-op threads (``None``: onnxruntime's default).
+    """
+
+    def __init__(self, path: str | Path, model: Detector, threads: int | None = None) -> None:
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        if threads is not None:
+            opts.intra_op_num_threads = int(threads)
+            opts.inter_op_num_threads = 1
+        self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        self.model = model.eval()
+        self.input_names = tuple(i.name for i in self.session.get_inputs())
+        self.output_names = tuple(o.name for o in self.session.get_outputs())
+
+    def raw(self, batch: Batch) -> list[np.ndarray]:
+        """The graph's outputs for a one-frame batch."""
+        feeds = graph_inputs(self.model, batch)
+        missing = [k for k in self.input_names if k not in feeds]
+        if missing:
+            raise ExportError(f"the graph takes inputs {list(self.input_names)}; this model gives {list(feeds)}")
+        return self.session.run(list(self.output_names), {k: feeds[k].cpu().numpy() for k in self.input_names})
+
+    def task_outputs(self, batch: Batch) -> list[TaskOutput]:
+        arrays = [torch.from_numpy(a) for a in self.raw(batch)]
+        k = len(TASK_FIELDS)
+        return [TaskOutput(**dict(zip(TASK_FIELDS, arrays[i:i + k]))) for i in range(0, len(arrays), k)]
+
+    @torch.no_grad()
+    def predict(self, batch: Batch) -> list[Detections]:
+        return self.model.head.predict(self.task_outputs(batch))
+
+
+def torch_task_outputs(model: Detector, batch: Batch) -> list[TaskOutput]:
+    """The torch model's raw head maps on ``batch`` (eval mode, its own implementation of the lift)."""
+    with torch.no_grad():
+        feats, _ = model.eval().features(batch)
+        return model.head(feats.bev)
+
+
+def max_relative_error(a: Sequence[torch.Tensor], b: Sequence[torch.Tensor]) -> float:
+    """max over the maps of ``max |a - b| / max |b|`` (the maps' own scale; 0 for identical maps)."""
+    worst = 0.0
+    for x, y in zip(a, b):
+        scale = float(y.abs().max()) or 1.0
+        worst = max(worst, float((x.float() - y.float()).abs().max()) / scale)
+    return worst

@@ -1,0 +1,131 @@
+"""ONNX export: onnxruntime against torch on the same inputs (head maps <= 1e-4 relative in fp32, the same detections
+after NMS) at the smoke and small presets, the calibration as a graph input, refusals, and lxl-export."""
+
+import dataclasses
+import subprocess
+import sys
+
+import onnxruntime  # noqa: F401  (the deploy extra: the test command installs it)
+import pytest
+import torch
+
+from lxl.api import build_model, compose
+from lxl.deploy.onnx import (
+    EXPORTABLE,
+    TASK_FIELDS,
+    ExportError,
+    OnnxDetector,
+    check_exportable,
+    export,
+    max_relative_error,
+    torch_task_outputs,
+)
+from lxl.testing import make_batch
+
+PY = sys.executable
+
+
+def _model(preset: str, vt: str | None, *extra: str):
+    ov = [f"experiment={preset}", "image.checkpoint=null", "image.norm_eval=false", *extra]
+    ov += ["model=lxl_r"] if vt is None else [f"view_transform={vt}"]
+    cfg = compose(ov)
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    for m in model.modules():  # non-trivial BatchNorm statistics, as a trained model has
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.running_mean.uniform_(-0.2, 0.2)
+            m.running_var.uniform_(0.5, 2.0)
+    return model, cfg
+
+
+def _maps(outs):
+    return [getattr(o, f) for o in outs for f in TASK_FIELDS]
+
+
+def _check_parity(model, batch, path, det=None):
+    det = det or OnnxDetector(path, model, threads=1)
+    got, ref = det.task_outputs(batch), torch_task_outputs(model, batch)
+    assert max_relative_error(_maps(got), _maps(ref)) <= 1e-4
+    a, b = model.head.predict(got)[0], model.head.predict(ref)[0]
+    assert len(b.scores) > 0
+    assert a.labels.tolist() == b.labels.tolist()
+    torch.testing.assert_close(a.scores, b.scores, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(a.boxes, b.boxes, rtol=1e-4, atol=1e-4)
+    return det
+
+
+@pytest.mark.parametrize("vt", [None, *EXPORTABLE])
+def test_onnxruntime_equals_torch_at_the_smoke_preset(vt, tmp_path):
+    model, cfg = _model("smoke", vt)
+    batch = make_batch(cfg, batch_size=1, seed=1, num_points=400)
+    spec = export(model, batch, tmp_path / "m.onnx")
+    assert spec.inputs[:3] == ("pillar_points", "num_points", "pillar_coords")
+    assert (len(spec.inputs) == 3) == (vt is None)
+    det = _check_parity(model, batch, tmp_path / "m.onnx")
+    # M (the number of pillars) is dynamic: another frame's point cloud runs through the same graph
+    other = make_batch(cfg, batch_size=1, seed=2, num_points=150)
+    if vt is not None:
+        other = dataclasses.replace(other, images=batch.images, image_sizes=batch.image_sizes)
+    _check_parity(model, other, tmp_path / "m.onnx", det)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("vt", [None, "lxl_occupancy", "lss_splat"])
+def test_onnxruntime_equals_torch_at_the_small_preset(vt, tmp_path):
+    model, cfg = _model("small", vt)
+    batch = make_batch(cfg, batch_size=1, seed=1, num_points=600)
+    export(model, batch, tmp_path / "m.onnx")
+    _check_parity(model, batch, tmp_path / "m.onnx")
+
+
+def test_the_calibration_is_a_graph_input(tmp_path):
+    """A new calibration needs no new export: the graph recomputes the projection (the fast lift's look-up tables
+    are not in it)."""
+    model, cfg = _model("smoke", "lxl_occupancy")
+    batch = make_batch(cfg, batch_size=1, seed=1, num_points=400)
+    export(model, batch, tmp_path / "m.onnx")
+    det = OnnxDetector(tmp_path / "m.onnx", model, threads=1)
+    t = batch.cam_T_radar.clone()
+    t[..., 0, 3] += 0.5  # the camera moved 0.5 m to the side
+    moved = dataclasses.replace(batch, cam_T_radar=t)
+    before = _maps(det.task_outputs(batch))
+    after = _check_parity(model, moved, tmp_path / "m.onnx", det)
+    changed = max_relative_error(_maps(after.task_outputs(moved)), before)
+    assert changed > 1e-3  # the output follows the new calibration
+
+
+@pytest.mark.parametrize(("vt", "extra", "needle"), [
+    ("crn_occupancy", [], "view_transform=crn_occupancy: not exportable \\(its lift reads radar_points\\)"),
+    ("oracle_depth", [], "view_transform=oracle_depth: not exportable \\(its lift reads true_depth\\)"),
+    ("radar_depth_lss", [], "view_transform=radar_depth_lss: not exportable \\(its lift reads radar_points\\)"),
+    ("lss_splat", ["assist=depth_supervision"], "view_transform.assist=depth_supervision \\(lss_splat\\)"),
+    ("oft", [], "view_transform=oft: not exportable \\(tracing its integral-image box sums did not finish"),
+])
+def test_models_that_do_not_export_are_refused_in_one_line(vt, extra, needle):
+    model, _ = _model("smoke", vt, *extra)
+    with pytest.raises(ExportError, match=needle) as e:
+        check_exportable(model)
+    assert "\n" not in str(e.value) and "exportable: LXL-R and sampling" in str(e.value)
+
+
+@pytest.mark.slow
+def test_lxl_export_writes_a_checked_graph_and_never_overwrites(tmp_path, smoke_data, lxl_env):
+    out = tmp_path / "run"
+    p = subprocess.run([PY, "-m", "lxl.harness.train", "experiment=smoke", "view_transform=sampling",
+                        "trainer.max_steps=2", "trainer.epochs=1", f"paths.root={out}", f"paths.output_dir={out}",
+                        f"paths.data_dir={smoke_data}"], env=lxl_env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    onnx_file = tmp_path / "m.onnx"
+    args = [PY, "-m", "lxl.deploy.cli", str(out / "checkpoints" / "best.pt"), "--out", str(onnx_file)]
+    q = subprocess.run(args, env=lxl_env, capture_output=True, text=True, timeout=600)
+    assert q.returncode == 0, q.stdout + q.stderr[-3000:]
+    assert "wrote" in q.stdout and "(same labels)" in q.stdout
+    import onnx
+
+    meta = {e.key: e.value for e in onnx.load(str(onnx_file)).metadata_props}
+    assert meta["view_transform"] == "sampling" and meta["tasks"] == "Car,Pedestrian,Cyclist"
+    before = onnx_file.read_bytes()
+    r = subprocess.run(args, env=lxl_env, capture_output=True, text=True, timeout=600)
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and "never overwrites" in lines[0]
+    assert onnx_file.read_bytes() == before
