@@ -194,7 +194,7 @@ class SynthConfig:
 
     def __post_init__(self) -> None:
         if self.max_range is None:
-            object.__setattr__(self, "max_range", DEFAULT_RANGE.get(self.format, 50.0))  # (an unknown format fails below)
+            object.__setattr__(self, "max_range", DEFAULT_RANGE.get(self.format, 50.0))  # unknown format: below
         missing = [k for k in KNOBS if getattr(self, k) is None]
         if missing:
             defaults = _world_defaults()

@@ -85,8 +85,14 @@ def main(argv: list[str] | None = None) -> int:
         except ImportError:
             raise ConfigError("lxl-export", "onnx and onnxruntime installed (pip install 'lxl[deploy]')",
                               "not installed") from None
-        from lxl.deploy.onnx import TASK_FIELDS, ExportError, OnnxDetector, export, max_relative_error, \
-            torch_task_outputs
+        from lxl.deploy.onnx import (
+            TASK_FIELDS,
+            ExportError,
+            OnnxDetector,
+            export,
+            max_relative_error,
+            torch_task_outputs,
+        )
 
         model, cfg = load(args.checkpoint, args.dataset_root)
         batch = example_batch(cfg, args.split, args.frame)
