@@ -37,18 +37,10 @@ def load(checkpoint: str | Path, dataset_root: str | None = None):
     from omegaconf import OmegaConf, open_dict
 
     from lxl.build import build_model
-    from lxl.harness import checkpoint as ckpt
     from lxl.harness.config import upgrade_stored_config
+    from lxl.harness.evaluate import read_training_checkpoint
 
-    path = Path(checkpoint).expanduser()
-    if not path.is_file():
-        raise ConfigError("checkpoint", "an existing checkpoint file", f"{path}: no such checkpoint")
-    try:
-        c = ckpt.load(path)
-    except ValueError as e:
-        raise ConfigError("checkpoint", "an lxl checkpoint (written by lxl-train)", str(e)) from None
-    if "config" not in c or "model" not in c:
-        raise ConfigError("checkpoint", "an lxl training checkpoint (with its model and config)", str(path))
+    c = read_training_checkpoint(Path(checkpoint).expanduser())
     cfg = upgrade_stored_config(OmegaConf.create(c["config"]))
     if dataset_root:
         with open_dict(cfg):
