@@ -17,14 +17,13 @@ def test_small_preset_overfits_a_few_frames(tmp_path):
         "dataset.val_split=train", "model.bev_flip_prob=0", "model.point_flip_prob=0",
         # the encoder trained with the rest (the preset's frozen pretrained one is lxl-pretrain's, minutes to make)
         "image.checkpoint=null", "image.norm_eval=false", "trainer.feature_cache=null",
-        # the previous 0.64 m BEV (0.32 m pillars, stride 2): on the preset's 0.40 m grid 200 steps fall short of the
-        # bar (measured Car BEV 28.8 against the 32.7 asked) and take over twice as long
-        "grid.pillar_size=[0.32,0.32]", "grid.bev_stride=2", "radar.fpn.upsample_strides=[1,2,4]",
     ])
-    # AdamW lr 2e-3, batch 2, clip 10; whole epochs until at least 200 steps (3 batches an epoch: 201)
-    model, stats, losses, _ = fit_train_split(cfg, steps=200, whole_epochs=True)
+    # AdamW lr 2e-3, batch 2, clip 10; whole epochs until at least 300 steps (3 batches an epoch: 300). On the
+    # preset's 64 x 64 grid of 0.40 m, 200 steps fell short of the bar on an AVX2-only EPYC (Car BEV 18.2 of a 45.5
+    # cap); 300 steps reached 36.4 (0.8 of the cap) and the caps of Pedestrian and Cyclist, as 400 did
+    model, stats, losses, _ = fit_train_split(cfg, steps=300, whole_epochs=True)
     first, last = losses[0], losses[-1]
-    assert len(losses) >= 200
+    assert len(losses) >= 300
     assert last < 0.05 * first
     evalset = build_dataset(cfg, "train", False, stats)
     preds = predict_split(model, build_loader(cfg, evalset, 2, False), evalset.reader, progress=False)

@@ -37,8 +37,8 @@ def load(checkpoint: str | Path, dataset_root: str | None = None):
     from omegaconf import OmegaConf, open_dict
 
     from lxl.build import build_model
+    from lxl.harness.checkpoint import read_training_checkpoint
     from lxl.harness.config import upgrade_stored_config
-    from lxl.harness.evaluate import read_training_checkpoint
 
     c = read_training_checkpoint(Path(checkpoint).expanduser())
     cfg = upgrade_stored_config(OmegaConf.create(c["config"]))

@@ -77,3 +77,19 @@ def load(path: str | Path, map_location="cpu") -> dict:
 def last_path(run_dir: str | Path) -> Path:
     """A run folder's resume checkpoint, ``<run_dir>/checkpoints/last.pt`` (it may not exist yet)."""
     return Path(run_dir) / CHECKPOINT_DIR / LAST
+
+
+def read_training_checkpoint(path: Path) -> dict:
+    """An lxl-train checkpoint (with its model and config), for lxl-eval and lxl-export; a missing or unreadable one
+    is a :class:`~lxl.errors.ConfigError` naming ``checkpoint``."""
+    from lxl.errors import ConfigError
+
+    if not path.is_file():
+        raise ConfigError("checkpoint", "an existing checkpoint file", f"{path}: no such checkpoint")
+    try:
+        c = load(path)
+    except ValueError as e:
+        raise ConfigError("checkpoint", "an lxl checkpoint (written by lxl-train)", str(e)) from None
+    if "config" not in c or "model" not in c:
+        raise ConfigError("checkpoint", "an lxl training checkpoint (with its model and config)", str(path))
+    return c

@@ -70,21 +70,7 @@ def load_checkpoint(cfg: DictConfig) -> tuple[Path, dict]:
         raise ConfigError("checkpoint", "the path of a checkpoint, e.g. checkpoint=outputs/<run>/checkpoints/best.pt",
                           "nothing")
     path = Path(str(cfg.checkpoint)).expanduser()
-    return path, read_training_checkpoint(path)
-
-
-def read_training_checkpoint(path: Path) -> dict:
-    """An lxl-train checkpoint (with its model and config); a missing or unreadable one is a :class:`ConfigError`
-    naming ``checkpoint``."""
-    if not path.is_file():
-        raise ConfigError("checkpoint", "an existing checkpoint file", f"{path}: no such checkpoint")
-    try:
-        c = ckpt.load(path)
-    except ValueError as e:
-        raise ConfigError("checkpoint", "an lxl checkpoint (written by lxl-train)", str(e)) from None
-    if "config" not in c or "model" not in c:
-        raise ConfigError("checkpoint", "an lxl training checkpoint (with its model and config)", str(path))
-    return c
+    return path, ckpt.read_training_checkpoint(path)
 
 
 def run(cfg: DictConfig) -> dict:

@@ -7,13 +7,12 @@ import shutil
 import stat
 import subprocess
 import sys
-from dataclasses import asdict
 from pathlib import Path
 
 import pytest
 
 from lxl.data import open_dataset
-from lxl.data.synthetic import MANIFEST, SynthConfig, generate_dataset
+from lxl.data.synthetic import MANIFEST, SynthConfig, generate_dataset, manifest_params
 from lxl.errors import DataFormatError
 
 SMALL = {"frames": 2, "seed": 0, "image_size": (64, 48)}
@@ -127,7 +126,7 @@ def test_missing_and_empty_folders_are_created_and_the_manifest_comes_first(tmp_
     monkeypatch.setattr(synthetic._Layout, "dirs", boom)  # the dataset's folders come next
     with pytest.raises(KeyboardInterrupt):
         generate_dataset(root, SynthConfig(**SMALL), progress=False)
-    assert json.loads((root / MANIFEST).read_text()) == json.loads(json.dumps(asdict(SynthConfig(**SMALL))))
+    assert json.loads((root / MANIFEST).read_text()) == manifest_params(SynthConfig(**SMALL))
     assert os.listdir(root) == [MANIFEST]
     monkeypatch.undo()
     # the interrupted folder holds our manifest: the next run resumes and completes it

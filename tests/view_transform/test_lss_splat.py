@@ -169,7 +169,7 @@ def test_fast_equals_literal_at_the_small_experiment():
     cfg = compose(["experiment=small", "view_transform=lss_splat"])
     grid = build_grid(cfg)
     inp, grid2 = make_view_transform_input(cfg, in_channels=8, batch_size=2)
-    assert grid2 == grid and (grid.nx, grid.ny, grid.nz, grid.depth_bins) == (128, 128, 5, 60)
+    assert grid2 == grid and (grid.nx, grid.ny, grid.nz, grid.depth_bins) == (64, 64, 5, 60)
     t = inp.img_T_radar.clone()
     t[1, 0, 0] *= 1.05  # frame 1 gets another calibration (fx, skew and cx scaled)
     inp = dataclasses.replace(inp, img_T_radar=t)
