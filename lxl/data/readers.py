@@ -382,11 +382,13 @@ class KittiLayoutDataset(Sequence["Sample"]):
     def __init__(
         self,
         root: str | Path,
-        split: str = "train",
+        split: str | None = "train",
         radar: str | None = None,
         images: bool = True,
         image_size: tuple[int, int] | None = None,
         depth_maps: bool = False,
+        frame_ids: Sequence[str] | None = None,
+        labels_optional: bool = False,
     ) -> None:
         self.root = self._resolve_root(Path(root))
         if not self.root.is_dir():
@@ -401,7 +403,14 @@ class KittiLayoutDataset(Sequence["Sample"]):
             )
         self.images = images
         self.fallback_image_size = tuple(image_size) if image_size else self.spec.default_image_size
-        self.frame_ids = read_split(self.split_file, self.spec.id_digits)
+        # the frames given, else the split file's, else (split None) every radar file of the folder
+        if frame_ids is not None:
+            self.frame_ids = list(frame_ids)
+        elif split is None:
+            self.frame_ids = self.scan_frame_ids()
+        else:
+            self.frame_ids = read_split(self.split_file, self.spec.id_digits)
+        self.labels_optional = bool(labels_optional)  # a frame without a label file has no objects (test-like)
         self.depth_maps = depth_maps
         if depth_maps and not self.depth_dir.is_dir():
             raise DataFormatError(
@@ -447,6 +456,17 @@ class KittiLayoutDataset(Sequence["Sample"]):
     def depth_path(self, fid: str) -> Path:
         return self.depth_dir / f"{fid}.png"
 
+    def scan_frame_ids(self) -> list[str]:
+        """Every frame of the folder, whatever the split files say: the ids of the radar point files
+        (``<id>.bin`` of the reader's id width) of the radar variant, sorted; other files are ignored."""
+        folder = self.points_path("0").parent
+        if not folder.is_dir():
+            raise DataFormatError(folder, "radar folder", "an existing folder of <id>.bin radar point files",
+                                  "missing" if not _exists_or_link(folder) else "not a folder")
+        n = self.spec.id_digits
+        return sorted(p.stem for p in folder.iterdir()
+                      if p.suffix == ".bin" and len(p.stem) == n and p.stem.isascii() and p.stem.isdigit())
+
     # --- reading ------------------------------------------------------------------------------------
     def __len__(self) -> int:
         return len(self.frame_ids)
@@ -465,7 +485,7 @@ class KittiLayoutDataset(Sequence["Sample"]):
     def read_labels(self, fid: str) -> KittiLabels:
         """Every line of the frame's label file, ``DontCare`` regions included (see :meth:`load`)."""
         path = self.label_path(fid)
-        if self.split == "test" and not _exists_or_link(path):
+        if (self.split == "test" or self.labels_optional) and not _exists_or_link(path):
             return KittiLabels.empty()
         require_file(path, "file", "an existing KITTI label file")
         with _reading(path, "file", "a readable KITTI label text file"):
@@ -607,18 +627,22 @@ def open_dataset(
     images: bool = True,
     image_size: tuple[int, int] | None = None,
     depth_maps: bool = False,
+    labels_optional: bool = False,
 ) -> KittiLayoutDataset:
     """Open one split of a dataset in its real on-disk layout.
 
     Args:
         root: the dataset folder (``view_of_delft_PUBLIC`` / ``TJ4DRadSet_4DRadar``, or their parent).
         dataset: ``"vod"`` or ``"tj4d"``.
-        split: the ``ImageSets`` split name (``train``, ``val``, ``test``, ...).
+        split: the ``ImageSets`` split name (``train``, ``val``, ``test``, ...); None: every frame of the folder
+            (the radar point files, :meth:`KittiLayoutDataset.scan_frame_ids`), e.g. a recording without split files.
         radar: VoD ``radar`` | ``radar_3frames`` | ``radar_5frames`` (default); TJ4D has one variant.
         images: False is the explicit radar-only mode; otherwise a missing image is an error.
         image_size: (W, H) assumed in radar-only mode when no image file exists.
         depth_maps: also read each frame's dense depth map (``Sample.depth_map``) from ``depth_2/`` beside
             ``image_2/`` (synthetic datasets only); a missing folder is a :class:`DataFormatError` at once.
+        labels_optional: a frame without a label file has no objects (as in the ``test`` split) instead of being
+            an error.
 
     Returns:
         A sequence of raw :class:`~lxl.types.Sample` in split-file order.
@@ -627,4 +651,5 @@ def open_dataset(
         cls = READERS[dataset]
     except KeyError:
         raise ValueError(f"unknown dataset {dataset!r}; expected one of {sorted(READERS)}") from None
-    return cls(root, split=split, radar=radar, images=images, image_size=image_size, depth_maps=depth_maps)
+    return cls(root, split=split, radar=radar, images=images, image_size=image_size, depth_maps=depth_maps,
+               labels_optional=labels_optional)

@@ -33,29 +33,18 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def load(checkpoint: str | Path, dataset_root: str | None = None):
-    """(model in eval mode, its config) of an lxl-train checkpoint."""
-    from omegaconf import OmegaConf, open_dict
+    """(model in eval mode, its config, the feature statistics) of an lxl-train checkpoint."""
+    from lxl.deploy.load import load_checkpoint
 
-    from lxl.build import build_model
-    from lxl.harness.checkpoint import read_training_checkpoint
-    from lxl.harness.config import upgrade_stored_config
-
-    c = read_training_checkpoint(Path(checkpoint).expanduser())
-    cfg = upgrade_stored_config(OmegaConf.create(c["config"]))
-    if dataset_root:
-        with open_dict(cfg):
-            cfg.dataset.root, cfg.dataset.synth = str(dataset_root), None
-    model = build_model(cfg)
-    model.load_state_dict(c["model"])
-    return model.eval(), cfg
+    return load_checkpoint(checkpoint, dataset_root)
 
 
-def example_batch(cfg, split: str, frame: str | None):
+def example_batch(cfg, split: str, frame: str | None, stats: dict):
     """A batch of the one frame (``frame``, else the split's first), as lxl-eval loads it."""
-    from lxl.data.pipeline import build_dataset, feature_stats
+    from lxl.data.pipeline import build_dataset
     from lxl.data.torch_data import Collate
 
-    ds = build_dataset(cfg, split, False, feature_stats(cfg))
+    ds = build_dataset(cfg, split, False, stats)
     ids = list(ds.reader.frame_ids)
     if not ids:
         raise ConfigError("--split", "a split with frames", f"{split}: empty")
@@ -77,6 +66,11 @@ def main(argv: list[str] | None = None) -> int:
         except ImportError:
             raise ConfigError("lxl-export", "onnx and onnxruntime installed (pip install 'lxl[deploy]')",
                               "not installed") from None
+        import json
+
+        from omegaconf import OmegaConf
+
+        from lxl.deploy.load import CONFIG_KEY, STATS_KEY
         from lxl.deploy.onnx import (
             TASK_FIELDS,
             ExportError,
@@ -86,12 +80,14 @@ def main(argv: list[str] | None = None) -> int:
             torch_task_outputs,
         )
 
-        model, cfg = load(args.checkpoint, args.dataset_root)
-        batch = example_batch(cfg, args.split, args.frame)
-        try:
+        model, cfg, stats = load(args.checkpoint, args.dataset_root)
+        batch = example_batch(cfg, args.split, args.frame, stats)
+        try:  # the config and statistics make the file self-contained (lxl-predict runs it with nothing else)
             spec = export(model, batch, out, metadata={"checkpoint": str(Path(args.checkpoint).resolve()),
                                                        "view_transform": str(cfg.view_transform.name),
-                                                       "model": str(cfg.model.name)})
+                                                       "model": str(cfg.model.name),
+                                                       CONFIG_KEY: OmegaConf.to_yaml(cfg),
+                                                       STATS_KEY: json.dumps(stats)})
         except ExportError as e:
             raise ConfigError("checkpoint", "a model lxl-export writes", str(e)) from None
     except (ConfigError, DataFormatError) as e:

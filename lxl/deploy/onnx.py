@@ -195,9 +195,12 @@ def export(model: Detector, batch: Batch, path: str | Path, metadata: dict[str, 
     graph = DetectorGraph(m, spec.image_shape).eval()
     dynamic = {"pillar_points": {0: "pillars"}, "num_points": {0: "pillars"}, "pillar_coords": {0: "pillars"}}
     import io
+    import warnings
 
     buf = io.BytesIO()
-    with torch.no_grad():
+    with torch.no_grad(), warnings.catch_warnings():
+        # the shape checks of the forward passes are constants of a batch-1 trace, as intended (TracerWarning)
+        warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)
         torch.onnx.export(graph, tuple(inputs.values()), buf, input_names=list(spec.inputs),
                           output_names=list(spec.outputs), dynamic_axes=dynamic, opset_version=OPSET,
                           dynamo=False)

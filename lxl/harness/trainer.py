@@ -239,6 +239,8 @@ class Trainer:
             "mlflow_run_id": self.tracker.run_id or "", "history": json.dumps(s.history), "config_hash": self.hash,
             # the config the model was built from (image.checkpoint=pretrain as its file, which lxl-eval reads)
             "config": OmegaConf.to_yaml(OmegaConf.create(resolved_container(self.model_cfg))),
+            # the train split's point-feature normalisation: lxl-predict / lxl-export need it away from the dataset
+            "feature_stats": json.dumps(self.stats),
         }
 
     def save(self, name: str = ckpt.LAST) -> None:
