@@ -78,6 +78,20 @@ def test_checkpoints_load_weights_only(smoke_run):
     assert c["epoch"] == 2 and c["global_step"] == 10
 
 
+def test_checkpoints_carry_the_feature_statistics(smoke_run, smoke_data, lxl_env, monkeypatch):
+    """lxl-predict / lxl-export need the train split's normalisation away from the dataset: the checkpoint holds
+    the statistics the run normalised with."""
+    from lxl.api import compose
+    from lxl.data.pipeline import feature_stats
+
+    monkeypatch.setenv("LXL_CACHE_DIR", lxl_env["LXL_CACHE_DIR"])
+    c = torch.load(smoke_run / "checkpoints" / "best.pt", map_location="cpu", weights_only=True)
+    stored = json.loads(c["feature_stats"])
+    ref = feature_stats(compose(["experiment=smoke", f"paths.data_dir={smoke_data}"]))
+    assert stored["mean"] == ref["mean"] and stored["std"] == ref["std"]
+    assert any(v != 0 for v in stored["mean"].values())
+
+
 def test_same_seed_same_metrics(smoke_run, tmp_path, smoke_data, lxl_env):
     out = tmp_path / "b"
     train(smoke_args(out, smoke_data), lxl_env)
