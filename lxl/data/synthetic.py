@@ -189,6 +189,7 @@ class SynthConfig:
     bridge_prob: float | None = None
     human_depictions: float | None = None
     human_depiction_radar: float | None = None
+    glare: float | None = None
     max_range: float | None = None  # m: None = the dataset's annotated range (VoD 50, TJ4D 70)
     version: int = 3  # bump when the generator's output changes
 
@@ -240,6 +241,7 @@ class SynthConfig:
         need(self.moving_clutter_speed >= 0.3, "moving_clutter_speed", ">= 0.3 m/s")
         need(0.0 <= self.bridge_prob <= 1.0, "bridge_prob", "in [0, 1]")
         need(10.0 <= self.max_range <= 150.0, "max_range", "in [10, 150] metres")
+        need(0.0 <= self.glare <= 1.0, "glare", "in [0, 1]")
 
     @classmethod
     def from_node(cls, node: Mapping, format: str) -> SynthConfig:
@@ -926,6 +928,8 @@ def _render(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> tuple[n
         bright = cv2.addWeighted(small, gain, small, 0.0, 25.0 - 200.0)  # what over-exposes, saturated at 255
         bloom = cv2.resize(cv2.GaussianBlur(bright, (0, 0), 2.0 * scale), (w, h))  # sigma 8 px at 484 wide
         img = cv2.addWeighted(cv2.addWeighted(img, gain, img, 0.0, 25.0), 1.0, bloom, 0.6, 0.0)
+        if cfg.glare > 0:  # (draws from rng only then: a dataset without glare keeps its bytes)
+            img = _glare(img, cfg.glare, rng)
         sigma = 3.0
     else:
         gain = float(rng.uniform(0.85, 1.12))
@@ -940,6 +944,23 @@ def _render(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> tuple[n
         noise[r0:r0 + 128] += strip[:min(128, h - r0)]
     img = cv2.add(img, noise, dtype=cv2.CV_8U)
     return cv2.GaussianBlur(img, (0, 0), 0.6 * scale), visible, cv.depth
+
+
+def _glare(img: np.ndarray, strength: float, rng: np.random.Generator) -> np.ndarray:
+    """Low sun in the lens (the ``glare`` knob, shiny frames): a veil that washes out the contrast (the image blended
+    towards white by ``strength`` x U(0.35, 0.55)) and a bright glare disc around a sun position in the upper third
+    (a Gaussian of sigma U(0.2, 0.35) x the width, peak ``strength`` x 255), both saturating at 255."""
+    h, w = img.shape[:2]
+    veil = strength * float(rng.uniform(0.35, 0.55))
+    cu, cv_ = float(rng.uniform(0.1, 0.9)) * w, float(rng.uniform(0.0, 0.33)) * h
+    sig = float(rng.uniform(0.2, 0.35)) * w
+    # the disc on a 1/8 grid, upsampled (smooth, cheap at full resolution)
+    gw, gh = max(w // 8, 2), max(h // 8, 2)
+    yy, xx = np.mgrid[0:gh, 0:gw].astype(np.float32)
+    d2 = ((xx + 0.5) * (w / gw) - cu) ** 2 + ((yy + 0.5) * (h / gh) - cv_) ** 2
+    disc = cv2.resize(np.exp(-d2 / np.float32(2 * sig * sig)) * np.float32(255.0 * strength), (w, h))
+    out = img.astype(np.float32) * np.float32(1.0 - veil) + np.float32(255.0 * veil) + disc[..., None]
+    return np.clip(out, 0, 255).astype(np.uint8)
 
 
 def encode_depth(depth: np.ndarray) -> bytes:
@@ -1306,10 +1327,13 @@ MANIFEST = "synth_manifest.json"
 
 
 def manifest_params(cfg: SynthConfig) -> dict:
-    """What ``synth_manifest.json`` records of ``cfg`` (JSON types; ``max_range`` only where it is not the format's)."""
+    """What ``synth_manifest.json`` records of ``cfg`` (JSON types; ``max_range`` only where it is not the format's,
+    ``glare`` only where it is on: the manifests of datasets made before these knobs stay valid)."""
     d = asdict(cfg)
     if d["max_range"] == DEFAULT_RANGE.get(cfg.format):  # the dataset's own range: as manifests before the knob
         del d["max_range"]
+    if d["glare"] == 0.0:
+        del d["glare"]
     return json.loads(json.dumps(d, sort_keys=True))
 
 

@@ -104,7 +104,8 @@ def onnx_metadata(path: Path) -> dict[str, str]:
 
 def load_deployed(path: str | Path, device: str = "cpu", threads: int | None = None,
                   dataset_root: str | None = None) -> Deployed:
-    """A checkpoint (``.pt``) or exported ONNX file (``.onnx``) as a :class:`Deployed` detector.
+    """A checkpoint (``.pt``), an exported ONNX file (``.onnx``) or an ``lxl-gate`` gate file (``.json``: LXL and
+    LXL-R behind the illumination gate, :mod:`lxl.deploy.gate`) as a :class:`Deployed` detector.
 
     Raises:
         ConfigError: a missing, foreign or incomplete file (one line naming it and what was expected).
@@ -113,8 +114,15 @@ def load_deployed(path: str | Path, device: str = "cpu", threads: int | None = N
 
     path = Path(path).expanduser()
     if not path.is_file():
-        raise ConfigError("checkpoint", "an existing .pt checkpoint (lxl-train) or .onnx file (lxl-export)",
+        raise ConfigError("checkpoint", "an existing .pt checkpoint (lxl-train), .onnx file (lxl-export) or gate "
+                          ".json (lxl-gate)",
                           f"{path}: no such file")
+    if path.suffix == ".json":  # a gate file of lxl-gate: LXL and LXL-R behind the illumination gate
+        from lxl.deploy.gate import load_gated
+
+        if threads:
+            torch.set_num_threads(int(threads))
+        return load_gated(path, device)
     if path.suffix == ".onnx":
         try:
             import onnxruntime  # noqa: F401

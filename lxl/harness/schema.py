@@ -68,6 +68,7 @@ class SynthConfig:
     bridge_prob: float = MISSING
     human_depictions: float = MISSING
     human_depiction_radar: float = MISSING
+    glare: float = MISSING
     max_range: float = MISSING  # m (dataset/vod_synth.yaml, tj4d_synth.yaml)
 
 

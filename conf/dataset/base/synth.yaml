@@ -31,3 +31,6 @@ bridge_prob: 0.2            # probability that a clip has a bridge over the road
 # --- image-only distractors: posters and statues of people (VoD label human_depiction; TJ4D: drawn, not labelled) ---
 human_depictions: 1.5       # Poisson mean per clip
 human_depiction_radar: 0.3  # statues' radar returns relative to a pedestrian's (posters return nothing), static
+# --- lighting ---
+glare: 0.0                  # in [0, 1]: shiny frames also get a low sun in the lens (a veil washing the contrast out by
+                            # glare x U(0.35, 0.55) and a glare disc of peak glare x 255); 0 = brightness and bloom only
