@@ -16,7 +16,7 @@ pretrain:
     val_fraction: 0.25                    # its own split (not the detector's dataset.synth.val_fraction)
     image_size: ${dataset.image_size}     # written at the real camera size (the label files' 2-D boxes)
     image_scale: ${dataset.image_scale}   # and loaded at the preset's scale, as the detector loads its images
-    root: ${paths.data_dir}/pretrain_${pretrain.data.format}_${pretrain.data.frames}f_${pretrain.data.image_size.0}x${pretrain.data.image_size.1}_s${pretrain.data.seed}
+    root: ${paths.data_dir}/pretrain_${pretrain.data.format}_${pretrain.data.frames}f_${pretrain.data.image_size.0}x${pretrain.data.image_size.1}${lxl.world_suffix:${dataset.synth}}_s${pretrain.data.seed}
   classes: ${dataset.classes}             # whose 2-D boxes are learnt
   image_mean: ${dataset.image_mean}       # the detector's input normalisation
   image_std: ${dataset.image_std}

@@ -47,6 +47,18 @@ def register_resolvers() -> None:
         OmegaConf.register_new_resolver("lxl.version", lambda: __version__)
     if not OmegaConf.has_resolver("lxl.run_id"):
         OmegaConf.register_new_resolver("lxl.run_id", _run_id, use_cache=True)
+    if not OmegaConf.has_resolver("lxl.world_suffix"):
+        OmegaConf.register_new_resolver("lxl.world_suffix", world_suffix)
+
+
+def world_suffix(synth) -> str:
+    """The part of a synthetic pretraining set's folder name that tells worlds with other images apart: ``""`` for
+    a real dataset (``dataset.synth`` null) or a world without glare (the folders made before the knob keep their
+    names), else ``_glare<g>``."""
+    if synth is None:
+        return ""
+    glare = float(synth.get("glare", 0.0) or 0.0)
+    return f"_glare{glare}" if glare > 0 else ""
 
 
 def resolved_container(cfg: DictConfig) -> dict:
