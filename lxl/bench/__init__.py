@@ -2,7 +2,7 @@
 per-module breakdown, FLOPs, the compute floor and peak memory.
 
     lxl-bench [--preset paper|small|smoke] [--device cpu|cuda] [--json OUT] [--md OUT] [--quick]
-              [--thresholds FILE]
+              [--thresholds FILE] [--train] [--bootstrap] [--onnx]
 
 Protocol (also written into the output):
 
@@ -45,6 +45,18 @@ Protocol (also written into the output):
   quantisation), then evaluated on it with the same weights in fp32 and under bf16 autocast; the AP of every
   region with >= 200 GT per class and the detections' agreement are judged against the explicit
   ``PrecisionTolerance`` read from the thresholds file, which the output records.
+* ONNX (``--onnx``; CPU and fp32 only, ``--device cuda`` is refused): LXL (``lxl_occupancy``) and LXL-R at the
+  chosen preset, each in a fresh process: exported (:func:`lxl.deploy.onnx.export`, timed: trace + write; file
+  size), then on the same frame (1024 radar points) and in the same process, with the same number of intra-op
+  threads (torch's ``get_num_threads()`` = onnxruntime's ``intra_op_num_threads``, inter-op 1), torch eager
+  ``torch_task_outputs`` (pillarisation through the head's convolutions, the model's own fast lift,
+  ``inference_mode``, ``channels_last`` as ``--channels-last``) against ``OnnxDetector.raw`` (the same torch
+  pillarisation, then the graph with the literal lift): both include the pillarisation, neither the head's decoding
+  and NMS. All torch runs first, then all onnxruntime runs, ``warmup`` + median (min, max) of ``runs`` each (the
+  model section's counts). Parity on that frame: the head maps' max relative error (onnxruntime vs
+  ``torch_task_outputs``) and whether the detections after NMS are the same (count, labels and, matched one to one
+  per label since equal scores may leave NMS in either order, boxes within rtol = atol = 1e-4, scores within
+  rtol 1e-4, atol 1e-5). Weights are random (seed 0): a latency and parity check, not an accuracy one.
 * Thresholds: the targets (lift and LSS pooling speed-ups, latency / floor) and the precision check's tolerance
   are data, ``conf/bench.yaml`` (``--thresholds FILE`` to judge against others); the library takes them as
   parameters.
@@ -52,6 +64,7 @@ Protocol (also written into the output):
 Modules, one job each: ``common`` (timing, the shared constants, the fresh-process runner; imports no other
 module of the package), ``machine`` (CPU / device facts, matmul and conv throughput, memory), ``lift`` (the view
 transforms' lifts and LSS pooling), ``model`` (whole-model latency, breakdown, FLOPs, floor), ``precision`` (the
-bf16-vs-fp32 AP check), ``targets`` (the thresholds file and the judgement against it), ``render`` (protocol and
-markdown), ``cli`` (``lxl-bench``: the only module that calls the others' entry points; no module imports it).
+bf16-vs-fp32 AP check), ``onnx`` (onnxruntime vs torch eager on the exported graph's scope), ``targets`` (the
+thresholds file and the judgement against it), ``render`` (protocol and markdown), ``cli`` (``lxl-bench``: the
+only module that calls the others' entry points; no module imports it).
 """

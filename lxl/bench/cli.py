@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import importlib.util
 import json
 import math
 import os
@@ -21,8 +22,9 @@ from lxl.bench.common import CACHING_MALLOC_ENV, PRESETS, log_stderr, run_subpro
 from lxl.bench.lift import bench_lss_pooling, bench_view_transform, plugin_names
 from lxl.bench.machine import bf16_supported, machine_info, mem_available_bytes
 from lxl.bench.model import bench_model
+from lxl.bench.onnx import bench_onnx
 from lxl.bench.precision import autocast_ap_check
-from lxl.bench.render import markdown, protocol
+from lxl.bench.render import markdown, onnx_protocol, protocol
 from lxl.bench.targets import default_thresholds_path, load_thresholds, targets
 from lxl.bench.train import bench_train_step
 from lxl.io import write_text_atomic
@@ -53,6 +55,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train", action="store_true",
                     help="also time one training step per plugin (and LXL-R) at the small preset, fp32 and bf16, "
                          "with and without the feature cache (lxl.bench.train)")
+    ap.add_argument("--onnx", action="store_true",
+                    help="also time onnxruntime against torch eager on the exported graph's scope (pillarisation "
+                         "through the head convs) for LXL and LXL-R at --preset, fp32, CPU only, with the export "
+                         "time, file size and parity (lxl.bench.onnx)")
     ap.add_argument("--allocator", choices=("system", "caching"), default="caching",
                     help="caching (default): the measuring subprocesses run with glibc settings that keep freed "
                          "memory (no page faults on every large tensor, as jemalloc / tcmalloc would do); "
@@ -66,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError) as exc:
         ap.error(f"--thresholds: {exc}")
     device = torch.device(args.device)
+    if args.onnx and device.type != "cpu":
+        ap.error("--onnx: CPU only (onnxruntime's CPUExecutionProvider is what is timed); run it with --device cpu")
+    if args.onnx and not all(importlib.util.find_spec(m) for m in ("onnx", "onnxruntime")):
+        ap.error("--onnx: needs onnx and onnxruntime (pip install 'lxl[deploy]')")
     if device.type == "cuda" and not torch.cuda.is_available():
         ap.error("--device cuda: no CUDA device")
     if args.threads:
@@ -132,6 +142,16 @@ def main(argv: list[str] | None = None) -> int:
             res["train"]["models"][name or "lxl_r"] = r
             log(f"  train step {name or 'lxl_r'}: " + ", ".join(f"{k} {r[k]['median_ms']:.0f} ms" for k in
                                                               ("fp32", "fp32_cache", "bf16", "bf16_cache") if k in r))
+    if args.onnx:
+        ox = {"warmup": runs["warmup"], "runs": runs["model"]}
+        res["onnx"] = {"protocol": onnx_protocol(args, ox), "models": {}}
+        for key, extra in (("lxl", ["view_transform=lxl_occupancy"]), ("lxl_r", ["model=lxl_r"])):
+            r = fresh(bench_onnx, {"overrides": overrides + extra, **ox, "channels_last": args.channels_last},
+                      label=f"onnx benchmark {overrides + extra}")
+            res["onnx"]["models"][key] = r
+            log(f"  onnx {key}: torch eager {r['torch_eager']['median_ms']:.0f} ms, onnxruntime "
+                f"{r['onnxruntime']['median_ms']:.0f} ms ({r['ratio_ort_over_torch']:.2f}x), export "
+                f"{r['export_s']:.0f} s, max rel err {r['max_rel_err']:.1e}, same detections {r['same_detections']}")
     if args.bootstrap:
         res["bootstrap"] = {unit: fresh(bench_bootstrap, {"repeats": 1 if args.quick else 3, "unit": unit},
                                         label=f"bootstrap benchmark ({unit})") for unit in BOOTSTRAP_UNITS}

@@ -34,6 +34,55 @@ def protocol(args, runs: dict, precisions: list[str]) -> dict:
     }
 
 
+def onnx_protocol(args, runs: dict) -> dict:
+    """How the ``--onnx`` section measures (see :mod:`lxl.bench.onnx`).
+
+    Args:
+        args: the parsed ``lxl-bench`` arguments (``preset``, ``channels_last``).
+        runs: ``warmup`` and ``runs`` of each of torch and onnxruntime.
+    """
+    return {
+        "preset": args.preset, "overrides": PRESETS[args.preset], "batch_size": 1, "cameras": 1,
+        "radar_points_per_frame": RADAR_POINTS_PER_FRAME, "device": "cpu", "precision": "fp32",
+        "threads": torch.get_num_threads(), "channels_last_torch": args.channels_last, **runs,
+        "statistic": "median (min, max)",
+        "scope": "the exported graph's part of the detector: the radar pillarisation (torch, in both) through the "
+                 "head's convolutions; neither includes the head's decoding and NMS",
+        "torch": "lxl.deploy.onnx.torch_task_outputs (the model's own fast lift), torch.inference_mode, "
+                 "torch.get_num_threads() intra-op threads",
+        "onnxruntime": "OnnxDetector.raw (torch pillarisation, then the graph with the literal lift), "
+                       "CPUExecutionProvider, intra_op_num_threads = the same number, inter_op_num_threads = 1",
+        "order": "same process, all torch runs then all onnxruntime runs (never interleaved)",
+        "parity": "max over the head maps of max|ort - torch| / max|torch| (torch_task_outputs as the reference); "
+                  "same detections = same count and labels after NMS and, matched one to one per label (closest "
+                  "boxes first; equal scores may leave NMS in either order), boxes and scores within (rtol, atol) "
+                  "(1e-4, 1e-4) and (1e-4, 1e-5)",
+        "isolation": "each model (export, both timings, parity) runs in a fresh spawned process",
+        "weights": "random (build_model, seed 0): a parity and latency check, not an accuracy one",
+    }
+
+
+def onnx_markdown(o: dict) -> list[str]:
+    """The ``--onnx`` section: onnxruntime vs torch eager latency on the graph's scope, export and parity."""
+    p = o["protocol"]
+    lines = [f"ONNX (`lxl-bench --onnx`, `lxl.bench.onnx`): preset `{p['preset']}` ({' '.join(p['overrides'])}), "
+             f"batch {p['batch_size']}, {p['radar_points_per_frame']} radar points, {p['precision']}, "
+             f"{p['device']}, {p['threads']} intra-op threads in both; {p['warmup']} warm-up + {p['statistic']} of "
+             f"{p['runs']} runs each. Scope: {p['scope']}. Torch eager = {p['torch']}; onnxruntime = "
+             f"{p['onnxruntime']}; {p['order']}; {p['isolation']}. Parity: {p['parity']}. Weights: {p['weights']}.",
+             "", "| model | threads | torch eager ms | onnxruntime ms | ratio ort/torch | export s | file MB | "
+                 "max rel err | same detections | load |", "|---|---:|---:|---:|---:|---:|---:|---:|:---:|---:|"]
+    for name, r in o["models"].items():
+        t, x = r["torch_eager"], r["onnxruntime"]
+        lines.append(f"| {name} | {r['threads']} | {t['median_ms']:.1f} ({t['min_ms']:.1f}-{t['max_ms']:.1f}) | "
+                     f"{x['median_ms']:.1f} ({x['min_ms']:.1f}-{x['max_ms']:.1f}) | "
+                     f"{r['ratio_ort_over_torch']:.2f} | {r['export_s']:.1f} | {r['file_mb']:.1f} | "
+                     f"{r['max_rel_err']:.1e} | {'yes' if r['same_detections'] else 'NO'} "
+                     f"({r['count_onnxruntime']} vs {r['count_torch']}) | "
+                     + (f"{la[0]:.2f}-{la[1]:.2f}" if (la := r.get("load_avg_1min")) else "-") + " |")
+    return lines + [""]
+
+
 def markdown(res: dict) -> str:
     """The result as markdown tables."""
     m, p = res["machine"], res["protocol"]
@@ -95,6 +144,8 @@ def markdown(res: dict) -> str:
         lines += train_markdown(res["train"])
     if res.get("bootstrap"):
         lines += bootstrap_markdown(res["bootstrap"])
+    if res.get("onnx"):
+        lines += onnx_markdown(res["onnx"])
     t = res["targets"]
     lines += ["| target | measured | met |", "|---|---:|:---:|"]
     for name, r in t.items():
