@@ -27,7 +27,6 @@ detections of equal score may leave NMS in either order, :func:`match_detections
 
 from __future__ import annotations
 
-import math
 import tempfile
 import time
 from pathlib import Path
@@ -36,58 +35,7 @@ import torch
 
 from lxl.bench.common import RADAR_POINTS_PER_FRAME, time_fn
 from lxl.bench.model import to_channels_last
-
-#: (rtol, atol) on the boxes (m, rad) for "same detections"
-BOX_TOL = (1e-4, 1e-4)
-#: (rtol, atol) on the scores for "same detections"
-SCORE_TOL = (1e-4, 1e-5)
-
-
-def match_detections(a, b) -> torch.Tensor | None:
-    """For each detection of ``a``, the index of its partner in ``b``: per label, greedily the closest pair first
-    (box distance ``max |a - b| / max(|b|, 1)`` over the 7 values); None when a label's counts differ.
-
-    NMS keeps detections in score order, and equal scores (an untrained head saturates at 1.0) may come out in
-    either order, so the detections are compared as sets, not position by position.
-    """
-    if len(a.scores) != len(b.scores):
-        return None
-    partner = torch.full((len(a.scores),), -1, dtype=torch.long)
-    for lab in torch.unique(torch.cat([a.labels, b.labels])).tolist():
-        ia, ib = (a.labels == lab).nonzero().flatten(), (b.labels == lab).nonzero().flatten()
-        if len(ia) != len(ib):
-            return None
-        ba, bb = a.boxes[ia].double(), b.boxes[ib].double()
-        d = ((ba[:, None] - bb[None]).abs() / bb[None].abs().clamp(min=1.0)).amax(-1)
-        for _ in range(len(ia)):
-            k = int(torch.argmin(d))
-            i, j = divmod(k, d.shape[1])
-            partner[ia[i]] = ib[j]
-            d[i, :], d[:, j] = math.inf, math.inf
-    return partner
-
-
-def same_detections(a, b) -> dict:
-    """Agreement of two frames' :class:`~lxl.types.Detections` (``a`` onnxruntime, ``b`` torch), matched one to one
-    per label by :func:`match_detections`: counts, whether they are the same (same count and labels, every matched
-    pair's box and score within :data:`BOX_TOL` / :data:`SCORE_TOL`), the largest matched box difference
-    (``|a - b| / max(|b|, 1)``; None when unmatched) and score difference, and how many detections sit at another
-    position of the NMS order than their partner (equal scores)."""
-    out = {"count_onnxruntime": len(a.scores), "count_torch": len(b.scores), "max_box_rel_diff": None,
-           "max_score_abs_diff": None, "reordered": None}
-    partner = match_detections(a, b)
-    same = partner is not None
-    if same and len(a.scores):
-        pb, ps = b.boxes[partner].float(), b.scores[partner].float()
-        out["max_box_rel_diff"] = float(((a.boxes.float() - pb).abs() / pb.abs().clamp(min=1.0)).max())
-        out["max_score_abs_diff"] = float((a.scores.float() - ps).abs().max())
-        out["reordered"] = int((partner != torch.arange(len(partner))).sum())
-        same = (torch.allclose(a.boxes.float(), pb, rtol=BOX_TOL[0], atol=BOX_TOL[1])
-                and torch.allclose(a.scores.float(), ps, rtol=SCORE_TOL[0], atol=SCORE_TOL[1]))
-    elif same:
-        out.update(max_box_rel_diff=0.0, max_score_abs_diff=0.0, reordered=0)
-    out["same_detections"] = bool(same)
-    return out
+from lxl.deploy.onnx import BOX_TOL, SCORE_TOL, match_detections, same_detections  # noqa: F401 (re-exported)
 
 
 def bench_onnx(overrides: list[str], warmup: int, runs: int, channels_last: bool = True) -> dict:

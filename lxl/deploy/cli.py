@@ -77,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
             OnnxDetector,
             export,
             max_relative_error,
+            same_detections,
             torch_task_outputs,
         )
 
@@ -98,10 +99,10 @@ def main(argv: list[str] | None = None) -> int:
     err = max_relative_error([getattr(o, f) for o in got for f in TASK_FIELDS],
                              [getattr(o, f) for o in ref for f in TASK_FIELDS])
     a, b = det.model.head.predict(got)[0], model.head.predict(ref)[0]
-    same = a.labels.tolist() == b.labels.tolist() and len(a.scores) == len(b.scores)
+    same = same_detections(a, b)["same_detections"]  # matched per label: equal scores may leave NMS in any order
     print(f"lxl-export: wrote {out} ({out.stat().st_size / 1e6:.1f} MB; inputs {', '.join(spec.inputs)}; "
           f"image {spec.image_shape}); frame {batch.frame_ids[0]}: max relative difference onnxruntime vs torch "
-          f"{err:.2e}, detections {len(a.scores)} vs {len(b.scores)} ({'same' if same else 'DIFFERENT'} labels)",
+          f"{err:.2e}, detections {len(a.scores)} vs {len(b.scores)} ({'same' if same else 'DIFFERENT'})",
           flush=True)
     return 0 if err <= args.tolerance and same else 1
 

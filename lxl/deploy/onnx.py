@@ -31,6 +31,7 @@ those in :data:`NOT_EXPORTED` (``oft``: its trace did not finish; ``deformable_a
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -170,8 +171,9 @@ def graph_inputs(model: Detector, batch: Batch) -> dict[str, torch.Tensor]:
     return out
 
 
-def spec_of(model: Detector, batch: Batch) -> GraphSpec:
-    inputs = tuple(graph_inputs(model, batch))
+def spec_of(model: Detector, batch: Batch, inputs: dict[str, torch.Tensor] | None = None) -> GraphSpec:
+    """The graph's interface for ``batch`` (``inputs``: its :func:`graph_inputs`, when already made)."""
+    inputs = tuple(inputs if inputs is not None else graph_inputs(model, batch))
     tasks = tuple("+".join(t) for t in model.head.tasks)  # a task's classes, e.g. "Car"
     outputs = tuple(f"{t}.{f}" for t in tasks for f in TASK_FIELDS)
     shape = tuple(int(v) for v in batch.images.shape[-2:]) if model.camera is not None else None
@@ -190,8 +192,8 @@ def export(model: Detector, batch: Batch, path: str | Path, metadata: dict[str, 
 
     check_exportable(model)
     m = literal_copy(model)
-    spec = spec_of(m, batch)
-    inputs = graph_inputs(m, batch)
+    inputs = graph_inputs(m, batch)  # the pillarisation, once
+    spec = spec_of(m, batch, inputs)
     graph = DetectorGraph(m, spec.image_shape).eval()
     dynamic = {"pillar_points": {0: "pillars"}, "num_points": {0: "pillars"}, "pillar_coords": {0: "pillars"}}
     import io
@@ -270,3 +272,56 @@ def max_relative_error(a: Sequence[torch.Tensor], b: Sequence[torch.Tensor]) -> 
         scale = float(y.abs().max()) or 1.0
         worst = max(worst, float((x.float() - y.float()).abs().max()) / scale)
     return worst
+
+
+#: (rtol, atol) on the boxes (m, rad) for "same detections"
+BOX_TOL = (1e-4, 1e-4)
+#: (rtol, atol) on the scores for "same detections"
+SCORE_TOL = (1e-4, 1e-5)
+
+
+def match_detections(a, b) -> torch.Tensor | None:
+    """For each detection of ``a``, the index of its partner in ``b``: per label, greedily the closest pair first
+    (box distance ``max |a - b| / max(|b|, 1)`` over the 7 values); None when a label's counts differ.
+
+    NMS keeps detections in score order, and equal scores (an untrained head saturates at 1.0) may come out in
+    either order, so the detections are compared as sets, not position by position.
+    """
+    if len(a.scores) != len(b.scores):
+        return None
+    partner = torch.full((len(a.scores),), -1, dtype=torch.long)
+    for lab in torch.unique(torch.cat([a.labels, b.labels])).tolist():
+        ia, ib = (a.labels == lab).nonzero().flatten(), (b.labels == lab).nonzero().flatten()
+        if len(ia) != len(ib):
+            return None
+        ba, bb = a.boxes[ia].double(), b.boxes[ib].double()
+        d = ((ba[:, None] - bb[None]).abs() / bb[None].abs().clamp(min=1.0)).amax(-1)
+        for _ in range(len(ia)):
+            k = int(torch.argmin(d))
+            i, j = divmod(k, d.shape[1])
+            partner[ia[i]] = ib[j]
+            d[i, :], d[:, j] = math.inf, math.inf
+    return partner
+
+
+def same_detections(a, b) -> dict:
+    """Agreement of two frames' :class:`~lxl.types.Detections` (``a`` onnxruntime, ``b`` torch), matched one to one
+    per label by :func:`match_detections`: counts, whether they are the same (same count and labels, every matched
+    pair's box and score within :data:`BOX_TOL` / :data:`SCORE_TOL`), the largest matched box difference
+    (``|a - b| / max(|b|, 1)``; None when unmatched) and score difference, and how many detections sit at another
+    position of the NMS order than their partner (equal scores)."""
+    out = {"count_onnxruntime": len(a.scores), "count_torch": len(b.scores), "max_box_rel_diff": None,
+           "max_score_abs_diff": None, "reordered": None}
+    partner = match_detections(a, b)
+    same = partner is not None
+    if same and len(a.scores):
+        pb, ps = b.boxes[partner].float(), b.scores[partner].float()
+        out["max_box_rel_diff"] = float(((a.boxes.float() - pb).abs() / pb.abs().clamp(min=1.0)).max())
+        out["max_score_abs_diff"] = float((a.scores.float() - ps).abs().max())
+        out["reordered"] = int((partner != torch.arange(len(partner))).sum())
+        same = (torch.allclose(a.boxes.float(), pb, rtol=BOX_TOL[0], atol=BOX_TOL[1])
+                and torch.allclose(a.scores.float(), ps, rtol=SCORE_TOL[0], atol=SCORE_TOL[1]))
+    elif same:
+        out.update(max_box_rel_diff=0.0, max_score_abs_diff=0.0, reordered=0)
+    out["same_detections"] = bool(same)
+    return out

@@ -18,6 +18,7 @@ from lxl.deploy.onnx import (
     check_exportable,
     export,
     max_relative_error,
+    same_detections,
     torch_task_outputs,
 )
 from lxl.testing import make_batch
@@ -48,9 +49,8 @@ def _check_parity(model, batch, path, det=None):
     assert max_relative_error(_maps(got), _maps(ref)) <= 1e-4
     a, b = model.head.predict(got)[0], model.head.predict(ref)[0]
     assert len(b.scores) > 0
-    assert a.labels.tolist() == b.labels.tolist()
-    torch.testing.assert_close(a.scores, b.scores, rtol=1e-4, atol=1e-5)
-    torch.testing.assert_close(a.boxes, b.boxes, rtol=1e-4, atol=1e-4)
+    r = same_detections(a, b)  # one to one per label (equal scores may leave NMS in either order)
+    assert r["same_detections"], r
     return det
 
 
@@ -119,7 +119,7 @@ def test_lxl_export_writes_a_checked_graph_and_never_overwrites(tmp_path, smoke_
     args = [PY, "-m", "lxl.deploy.cli", str(out / "checkpoints" / "best.pt"), "--out", str(onnx_file)]
     q = subprocess.run(args, env=lxl_env, capture_output=True, text=True, timeout=600)
     assert q.returncode == 0, q.stdout + q.stderr[-3000:]
-    assert "wrote" in q.stdout and "(same labels)" in q.stdout
+    assert "wrote" in q.stdout and "(same)" in q.stdout
     import onnx
 
     meta = {e.key: e.value for e in onnx.load(str(onnx_file)).metadata_props}
