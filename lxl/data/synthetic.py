@@ -105,6 +105,7 @@ TJ4D_CAM_T_RADAR = np.array([
 SCAN_DT = 0.077  # s between radar scans (VoD's radar runs at ~13 Hz)
 N_SCANS = 5
 _CLIP_STREAM, _FRAME_STREAM = 1, 2  # default_rng([seed, 1, s]) draws clip s, default_rng([seed, 2, s, k]) frame k
+_GLARE_STREAM = 3  # default_rng([seed, 3, s]): clip s's sun (its own stream: the glare knob changes only images)
 
 
 @dataclass(frozen=True)
@@ -837,7 +838,8 @@ def _facade_quads(scene: Scene, x0: float, x1: float, y: float, height: float) -
     return out
 
 
-def _render(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> tuple[np.ndarray, list[float], np.ndarray]:
+def _render(scene: Scene, cfg: SynthConfig, rng: np.random.Generator,
+            glare_rng: np.random.Generator | None = None) -> tuple[np.ndarray, list[float], np.ndarray]:
     """Render the frame; returns the BGR image, the visible fraction of every object and the depth map."""
     w, h = cfg.image_size
     p2, nominal = cfg.calibration()
@@ -928,8 +930,8 @@ def _render(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> tuple[n
         bright = cv2.addWeighted(small, gain, small, 0.0, 25.0 - 200.0)  # what over-exposes, saturated at 255
         bloom = cv2.resize(cv2.GaussianBlur(bright, (0, 0), 2.0 * scale), (w, h))  # sigma 8 px at 484 wide
         img = cv2.addWeighted(cv2.addWeighted(img, gain, img, 0.0, 25.0), 1.0, bloom, 0.6, 0.0)
-        if cfg.glare > 0:  # (draws from rng only then: a dataset without glare keeps its bytes)
-            img = _glare(img, cfg.glare, rng)
+        if cfg.glare > 0:  # its own random stream: the radar and the rest of the image are the glare-free world's
+            img = _glare(img, cfg.glare, glare_rng if glare_rng is not None else np.random.default_rng(0))
         sigma = 3.0
     else:
         gain = float(rng.uniform(0.85, 1.12))
@@ -949,7 +951,8 @@ def _render(scene: Scene, cfg: SynthConfig, rng: np.random.Generator) -> tuple[n
 def _glare(img: np.ndarray, strength: float, rng: np.random.Generator) -> np.ndarray:
     """Low sun in the lens (the ``glare`` knob, shiny frames): a veil that washes out the contrast (the image blended
     towards white by ``strength`` x U(0.35, 0.55)) and a bright glare disc around a sun position in the upper third
-    (a Gaussian of sigma U(0.2, 0.35) x the width, peak ``strength`` x 255), both saturating at 255."""
+    (a Gaussian of sigma U(0.2, 0.35) x the width, peak ``strength`` x 255), both saturating at 255. ``rng`` is the
+    clip's glare stream: the sun stays where it is through a clip."""
     h, w = img.shape[:2]
     veil = strength * float(rng.uniform(0.35, 0.55))
     cu, cv_ = float(rng.uniform(0.1, 0.9)) * w, float(rng.uniform(0.0, 0.33)) * h
@@ -1267,7 +1270,7 @@ def generate_frame(cfg: SynthConfig, index: int) -> dict[str, bytes | np.ndarray
     clip = _clip(cfg, s)
     scene = _frame_scene(clip, k, cfg)
     rng = np.random.default_rng([cfg.seed, _FRAME_STREAM, s, k])
-    image, visible, depth = _render(scene, cfg, rng)
+    image, visible, depth = _render(scene, cfg, rng, np.random.default_rng([cfg.seed, _GLARE_STREAM, s]))
     points = _radar_scans(scene, cfg, rng)
     if cfg.format == "vod":
         ok, enc = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])

@@ -294,3 +294,33 @@ def test_max_range_is_in_the_manifest_only_where_it_is_not_the_datasets_own(tmp_
     from lxl.errors import DataFormatError
     with pytest.raises(DataFormatError, match=r"one generated with max_range=24\.0 \(not None\)"):
         generate_dataset(root, SynthConfig(**dict(SMALL, frames=1)), progress=False)
+
+
+def test_glare_washes_out_only_the_shiny_frames_images():
+    """The glare knob: shiny frames' images get brighter and flatter (the veil) with saturated pixels (the disc);
+    every other byte of the world (radar points, labels, other frames' images) is the glare-free world's."""
+    import json
+
+    from lxl.data.synthetic import manifest_params
+
+    plain = SynthConfig(**dict(SMALL, frames=24, image_size=(128, 80)))
+    glare = dataclasses.replace(plain, glare=1.0)
+    shiny = 0
+    for i in range(plain.frames):
+        a, b = generate_frame(plain, i), generate_frame(glare, i)
+        assert np.array_equal(a["points"], b["points"]) and a["label"] == b["label"]
+        if json.loads(a["tags"])["lighting"] != "shiny":
+            assert a["image"] == b["image"]
+            continue
+        shiny += 1
+        ia = cv2.imdecode(np.frombuffer(a["image"], np.uint8), cv2.IMREAD_GRAYSCALE).astype(float)
+        ib = cv2.imdecode(np.frombuffer(b["image"], np.uint8), cv2.IMREAD_GRAYSCALE).astype(float)
+        assert ib.mean() > ia.mean() + 40 and ib.std() < ia.std()  # brighter and washed out
+        assert (ib >= 250).mean() > (ia >= 250).mean() + 0.02  # more saturated pixels
+    assert shiny >= 3
+    assert "glare" not in manifest_params(plain) and manifest_params(glare)["glare"] == 1.0
+    import pytest
+
+    from lxl.errors import ConfigError
+    with pytest.raises(ConfigError, match=r"synth\.glare: expected in \[0, 1\]"):
+        SynthConfig(**dict(SMALL, frames=1, glare=1.5))
