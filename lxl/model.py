@@ -140,8 +140,12 @@ class CameraBranch(nn.Module):
             b, n = batch.neck_feats[0].shape[:2]
             levels = self.encoder.project([f.flatten(0, 1) for f in batch.neck_feats])  # (B,N,C,h,w)->(B*N,C,h,w)
             return [f.unflatten(0, (b, n)) for f in levels]  # (B*N, C, h, w) -> (B, N, C, h, w)
-        b, n = batch.images.shape[:2]
-        x = normalize_images(batch.images, batch.image_sizes, self.image_mean, self.image_std)
+        return self.encode_images(batch.images, batch.image_sizes)
+
+    def encode_images(self, images: torch.Tensor, image_sizes: torch.Tensor) -> list[torch.Tensor]:
+        """Per level (B, N, C_I, h_l, w_l) from the uint8 images (B, N, 3, H, W), normalised here."""
+        b, n = images.shape[:2]
+        x = normalize_images(images, image_sizes, self.image_mean, self.image_std)
         levels = self.encoder(x.flatten(0, 1))  # (B, N, 3, H, W) -> (B*N, 3, H, W)
         return [f.unflatten(0, (b, n)) for f in levels]  # (B*N, C, h, w) -> (B, N, C, h, w)
 
@@ -174,12 +178,21 @@ class CameraBranch(nn.Module):
 
     def forward(self, batch: Batch, occupancy: torch.Tensor | None, radar_bev: torch.Tensor | None = None):
         levels = self.encode(batch)
-        depth, logits = self.predict_depth(levels)
         true_depth = self.true_depth(batch, levels) if TRUE_DEPTH in self.view_transform.needs else None
+        return self.lift(levels, self.image_shape(batch, levels), batch.img_T_radar, occupancy, batch.points,
+                         batch.points_mask, batch.point_features, true_depth, radar_bev)
+
+    def lift(self, levels: list[torch.Tensor], image_shape: tuple[int, int], img_T_radar: torch.Tensor,
+             occupancy: torch.Tensor | None, radar_points: torch.Tensor | None = None,
+             radar_points_mask: torch.Tensor | None = None, point_features: tuple[str, ...] = (),
+             true_depth: tuple[torch.Tensor, ...] | None = None, radar_bev: torch.Tensor | None = None):
+        """The depth net and the view transform on encoded levels (each input passed only if the plugin needs it;
+        the exported graph calls this with what it has)."""
+        depth, logits = self.predict_depth(levels)
         inp = ViewTransformInput(
-            image_feats=tuple(levels), image_shape=self.image_shape(batch, levels), img_T_radar=batch.img_T_radar,
-            depth=depth, depth_logits=logits, radar_occupancy=occupancy, radar_points=batch.points,
-            radar_points_mask=batch.points_mask, point_features=batch.point_features, true_depth=true_depth,
+            image_feats=tuple(levels), image_shape=image_shape, img_T_radar=img_T_radar, depth=depth,
+            depth_logits=logits, radar_occupancy=occupancy, radar_points=radar_points,
+            radar_points_mask=radar_points_mask, point_features=point_features, true_depth=true_depth,
             radar_bev=radar_bev,
         ).restrict(self.view_transform.needs)
         return self.view_transform(inp)
@@ -253,7 +266,7 @@ class Detector(nn.Module):
             The features and the (possibly flipped) GT boxes (B, K, 7).
         """
         radar_bev = self.radar(batch.points, batch.points_mask)
-        occupancy = self.occupancy(radar_bev) if self.occupancy is not None else None
+        occupancy = self.radar_occupancy(radar_bev)
         image_bev, aux = None, {}
         if self.camera is not None:
             vt = self.camera(batch, occupancy, radar_bev)
@@ -261,8 +274,15 @@ class Detector(nn.Module):
         gt = batch.gt_boxes
         if flip is not None:
             (radar_bev, image_bev), gt = flip_bev_and_boxes([radar_bev, image_bev], gt, flip)
-        bev = radar_bev if self.fusion is None else self.fusion(image_bev, radar_bev)
-        return BEVFeatures(bev=bev, radar_bev=radar_bev, image_bev=image_bev, aux_losses=aux), gt
+        return BEVFeatures(bev=self.fuse(image_bev, radar_bev), radar_bev=radar_bev, image_bev=image_bev,
+                           aux_losses=aux), gt
+
+    def radar_occupancy(self, radar_bev: torch.Tensor) -> torch.Tensor | None:
+        return self.occupancy(radar_bev) if self.occupancy is not None else None
+
+    def fuse(self, image_bev: torch.Tensor | None, radar_bev: torch.Tensor) -> torch.Tensor:
+        """The head's input: the radar BEV for LXL-R, the fusion of both for LXL."""
+        return radar_bev if self.fusion is None else self.fusion(image_bev, radar_bev)
 
     def forward(self, batch: Batch) -> dict[str, torch.Tensor]:
         """The training losses (so that ``DistributedDataParallel(model)(batch)`` syncs gradients)."""

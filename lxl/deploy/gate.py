@@ -229,4 +229,4 @@ def load_gated(path: Path, device: str = "cpu"):
     compatible(c1, c2, s1, s2, f"checkpoint ({path})")
     m1, m2 = m1.to(device), m2.to(device)
     runner = GatedDetector(m1, m2, Thresholds.from_dict(d["thresholds"], f"{path}: thresholds"))
-    return Deployed(m1, runner, c1, s1, "torch (gated)", Path(path))
+    return Deployed(m1, runner, c1, s1, "torch (gated)", Path(path), parts=(Path(d["lxl"]), Path(d["lxl_r"])))

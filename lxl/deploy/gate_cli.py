@@ -50,6 +50,30 @@ def _checkpoint(run: str) -> Path:
     return p
 
 
+def preflight(ckpts: list[tuple[Path, Path]]) -> None:
+    """Every pair checked before anything is written or predicted: an LXL and an LXL-R checkpoint read the same way,
+    all pairs on the same dataset and splits, no LXL seed twice (each pair's folder is named by it)."""
+    from lxl.deploy.gate import compatible
+    from lxl.deploy.load import read_config
+
+    seen: dict[int, Path] = {}
+    first = None
+    for a, b in ckpts:
+        (c1, s1), (c2, s2) = read_config(a), read_config(b)
+        compatible(c1, c2, s1, s2, f"--lxl {a} / --lxl-r {b}")
+        seed = int(c1.seed)
+        if seed in seen:
+            raise ConfigError("--lxl", "LXL runs of distinct seeds (each pair's folder is s<seed>)",
+                              f"seed {seed} in {seen[seed]} and {a}")
+        seen[seed] = a
+        where = (str(c1.dataset.root), str(c1.dataset.train_split), str(c1.dataset.val_split))
+        if first is None:
+            first = where
+        elif where != first:
+            raise ConfigError("--lxl", "runs of one dataset and split (the pairs are compared frame by frame)",
+                              f"{a}: {where} vs {first}")
+
+
 def predict_both(lxl, lxl_r, cfg, stats, split: str, batch_size: int, progress: bool):
     """(frame id -> LXL labels, -> LXL-R labels, -> illumination, the reader, the FramePredictions of both) on a
     split, as lxl-eval writes them (LXL's valid-box filter when the config asks for it)."""
@@ -84,6 +108,7 @@ def run_pair(lxl_ckpt: Path, lxl_r_ckpt: Path, out: Path, batch_size: int, progr
     from lxl.deploy.gate import choose_thresholds, compatible, gated_labels, write_gate_file
     from lxl.deploy.load import load_checkpoint
     from lxl.eval import evaluate_labels
+    from lxl.eval import metric_names as mn
     from lxl.eval.export import export_predictions
     from lxl.harness.predict import ground_truth
     from lxl.io import write_json_atomic
@@ -130,9 +155,9 @@ def run_pair(lxl_ckpt: Path, lxl_r_ckpt: Path, out: Path, batch_size: int, progr
               "metrics": metrics,
               "val_factors": {f: x.as_dict() for f, x in vfac.items()}}
     write_json_atomic(pair / "result.json", result)
-    log(f"lxl-gate: seeds {seeds}: val entire-area mAP_3d LXL {metrics['lxl']['entire_area/mAP_3d']:.2f}, "
-        f"LXL-R {metrics['lxl_r']['entire_area/mAP_3d']:.2f}, gated {metrics['gated']['entire_area/mAP_3d']:.2f}; "
-        f"{sum(routed.values())} of {len(routed)} val frames to LXL-R")
+    key = f"{mn.primary_region(protocol)}/mAP_3d"
+    log(f"lxl-gate: seeds {seeds}: val {key} LXL {metrics['lxl'][key]:.2f}, LXL-R {metrics['lxl_r'][key]:.2f}, "
+        f"gated {metrics['gated'][key]:.2f}; {sum(routed.values())} of {len(routed)} val frames to LXL-R")
     return {"result": result, "gt": gt, "runs": runs, "tags": tags, "protocol": protocol,
             "frame_ids": list(vreader.frame_ids)}
 
@@ -184,7 +209,8 @@ def render(pairs: list[dict], boot, metrics: list[str], command: str) -> str:
         "**Synthetic data at the small preset: these numbers are not the paper's.** The gate routes a frame to "
         "LXL-R by its image alone (mean luminance, saturated fraction); its thresholds were chosen on the train "
         "split only (the official AP of the gated train predictions over a grid of train quantiles; ties to the "
-        "gate that switches fewer frames).", "",
+        "gate that switches fewer frames). Each run's checkpoint is its best epoch on the validation split (as "
+        "every report's runs); the gate itself never sees validation.", "",
         "## Results (mean over the pairs ± half-width of the 95 % t-interval)", "",
         "| Model | " + " | ".join(c for _, c in cols) + " |", "|---|" + "---|" * len(cols),
     ]
@@ -192,6 +218,9 @@ def render(pairs: list[dict], boot, metrics: list[str], command: str) -> str:
         cells = []
         for key, _ in cols:
             iv = t_interval([p["result"]["metrics"][k].get(key, float("nan")) for p in pairs])
+            if iv.mean is None or iv.mean != iv.mean:
+                cells.append("n/a")
+                continue
             cells.append(f"{iv.mean:.2f}" + (f" ± {iv.half_width:.2f}" if iv.half_width is not None else ""))
         lines.append(f"| {ROW_NAMES[k]} | " + " | ".join(cells) + " |")
     lines += ["", "## Gates (chosen on train) and the validation frames they route to LXL-R", "",
@@ -239,15 +268,19 @@ def main(argv: list[str] | None = None) -> int:
         if report is not None and report.exists() and not args.overwrite:
             raise ConfigError("--report", "a file that does not exist yet (or --overwrite)", str(report))
         ckpts = [(_checkpoint(a), _checkpoint(b)) for a, b in zip(args.lxl, args.lxl_r)]
+        preflight(ckpts)
         out.mkdir(parents=True)
         pairs = [run_pair(a, b, out, args.batch_size, args.progress, log=lambda m: print(m, flush=True))
                  for a, b in ckpts]
+        boot, metrics = bootstrap(pairs, args.resamples)
     except (ConfigError, DataFormatError) as e:
         print(f"lxl-gate: error: {e}", file=sys.stderr, flush=True)
         return 2
+    except ValueError as e:  # the bootstrap's: e.g. fewer than two validation frames
+        print(f"lxl-gate: error: bootstrap: {e}", file=sys.stderr, flush=True)
+        return 2
     from lxl.io import write_json_atomic, write_text_atomic
 
-    boot, metrics = bootstrap(pairs, args.resamples)
     command = "lxl-gate " + " ".join(argv if argv is not None else sys.argv[1:])
     text = render(pairs, boot, metrics, command)
     write_json_atomic(out / "gate_report.json", {"pairs": [p["result"] | {"val_factors": None} for p in pairs],

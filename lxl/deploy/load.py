@@ -40,6 +40,7 @@ class Deployed:
     stats: dict
     backend: str
     source: Path
+    parts: tuple[Path, ...] = ()  # the checkpoints a gate file names (part of a prediction folder's identity)
 
     def predict(self, batch):
         return self.runner.predict(batch)
@@ -58,6 +59,17 @@ def training_stats(cfg: DictConfig, source: Path) -> dict:
                           ) from None
 
 
+def read_config(path: str | Path) -> tuple[DictConfig, dict]:
+    """(config, statistics) of an ``lxl-train`` checkpoint, without building its model."""
+    from lxl.harness.checkpoint import read_training_checkpoint
+    from lxl.harness.config import upgrade_stored_config
+
+    path = Path(path).expanduser()
+    c = read_training_checkpoint(path)
+    cfg = upgrade_stored_config(OmegaConf.create(c["config"]))
+    return cfg, json.loads(c[STATS_KEY]) if STATS_KEY in c else training_stats(cfg, path)
+
+
 def load_checkpoint(path: str | Path, dataset_root: str | None = None):
     """(model in eval mode, config, statistics) of an ``lxl-train`` checkpoint."""
     from lxl.build import build_model
@@ -71,7 +83,11 @@ def load_checkpoint(path: str | Path, dataset_root: str | None = None):
         with open_dict(cfg):
             cfg.dataset.root, cfg.dataset.synth = str(dataset_root), None
     model = build_model(cfg)
-    model.load_state_dict(c["model"])
+    try:
+        model.load_state_dict(c["model"])
+    except RuntimeError as e:
+        raise ConfigError("checkpoint", "weights that fit the model its config builds (a checkpoint of this lxl)",
+                          f"{path}: {str(e).splitlines()[0]}") from None
     stats = json.loads(c[STATS_KEY]) if STATS_KEY in c else training_stats(cfg, path)
     return model.eval(), cfg, stats
 

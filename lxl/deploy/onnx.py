@@ -48,7 +48,6 @@ from lxl.view_transform.base import (
     RADAR_BEV,
     RADAR_POINTS,
     TRUE_DEPTH,
-    ViewTransformInput,
 )
 
 #: the view transforms whose LXL exports (LXL-R always does)
@@ -60,7 +59,8 @@ NOT_EXPORTED = {"oft": "tracing its integral-image box sums did not finish in 10
 TASK_FIELDS = ("heatmap", "reg", "height", "dim", "rot")
 #: ONNX opset of the export (GridSample on 5-D inputs, the depth volume's trilinear taps, needs 20)
 OPSET = 20
-#: plugins whose radar-point input is used only by a training loss (the graph leaves the loss out)
+#: plugins whose radar-point input is used only by a training loss (in eval mode without the points they compute
+#: no loss, which is how the graph runs them)
 LOSS_ONLY_POINTS = frozenset({"depth_supervised"})
 
 
@@ -112,39 +112,19 @@ class DetectorGraph(nn.Module):
     def forward(self, pillar_points: torch.Tensor, num_points: torch.Tensor, pillar_coords: torch.Tensor,
                 images: torch.Tensor | None = None, image_sizes: torch.Tensor | None = None,
                 img_T_radar: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
-        m = self.model
-        radar = m.radar
-        feats = radar.pillars.pfn(pillar_points, num_points, pillar_coords)  # (M, C)
-        canvas = radar.pillars.scatter(feats, pillar_coords, 1)  # (1, C, ny, nx)
-        radar_bev = radar.neck(radar.backbone(canvas))
-        occupancy = m.occupancy(radar_bev) if m.occupancy is not None else None
-        bev = radar_bev
-        if m.camera is not None:
-            cam = m.camera
-            b, n = images.shape[:2]
-            from lxl.data.torch_data import normalize_images
+        m = self.model  # the detector's own stages (lxl.model), from the pillarisation on
+        from lxl.radar.pillars import Pillars
 
-            x = normalize_images(images, image_sizes, cam.image_mean, cam.image_std)
-            levels = [f.unflatten(0, (b, n)) for f in cam.encoder(x.flatten(0, 1))]
-            depth, logits = cam.predict_depth(levels)
-            vt = cam.view_transform
-            inp = ViewTransformInput(
-                image_feats=tuple(levels), image_shape=self.image_shape, img_T_radar=img_T_radar, depth=depth,
-                depth_logits=logits, radar_occupancy=occupancy, radar_points=None, radar_points_mask=None,
-                point_features=(), true_depth=None, radar_bev=None,
-            ).restrict(vt.needs)
-            image_bev = _image_bev(vt, inp)
-            bev = m.fusion(image_bev, radar_bev)
+        pillars = Pillars(pillar_points, num_points, pillar_coords)
+        radar_bev = m.radar.from_canvas(m.radar.pillars.encode(pillars, 1))
+        occupancy = m.radar_occupancy(radar_bev)
+        image_bev = None
+        if m.camera is not None:
+            levels = m.camera.encode_images(images, image_sizes)
+            image_bev = m.camera.lift(levels, self.image_shape, img_T_radar, occupancy).bev
+        bev = m.fuse(image_bev, radar_bev)
         outs = m.head(bev)
         return tuple(getattr(o, f) for o in outs for f in TASK_FIELDS)
-
-
-def _image_bev(vt, inp: ViewTransformInput) -> torch.Tensor:
-    """The plugin's BEV; for a plugin whose radar points feed only its training loss, its lift and compression
-    without the loss (the loss needs the points, which the graph does not take)."""
-    if vt.name in LOSS_ONLY_POINTS:
-        return vt.compress(vt.lifter(inp).folded)
-    return vt(inp).bev
 
 
 @dataclass(frozen=True)
@@ -239,6 +219,9 @@ class OnnxDetector:
         self.model = model.eval()
         self.input_names = tuple(i.name for i in self.session.get_inputs())
         self.output_names = tuple(o.name for o in self.session.get_outputs())
+        shapes = {i.name: i.shape for i in self.session.get_inputs()}
+        #: (H, W) of the padded image the graph was traced at (None for LXL-R)
+        self.image_shape = tuple(int(v) for v in shapes["images"][-2:]) if "images" in shapes else None
 
     def raw(self, batch: Batch) -> list[np.ndarray]:
         """The graph's outputs for a one-frame batch."""

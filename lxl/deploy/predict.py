@@ -48,11 +48,21 @@ class PredictSummary:
                 "bad": dict(self.bad), "seconds": self.seconds, "frames_per_second": self.frames_per_second}
 
 
-def identity_of(source: Path, input_dir: Path, split: str | None, backend: str) -> dict:
-    st = source.stat()
-    return {"checkpoint": str(source.resolve()), "checkpoint_bytes": st.st_size,
-            "checkpoint_mtime_ns": st.st_mtime_ns, "input": str(input_dir.resolve()), "split": split,
-            "backend": backend}
+IDENTITY = ("checkpoint", "checkpoint_bytes", "checkpoint_mtime_ns", "parts", "input", "split", "backend", "vis")
+
+
+def identity_of(source: Path, input_dir: Path, split: str | None, backend: str, parts: tuple[Path, ...] = (),
+                vis: bool = False) -> dict:
+    """What a prediction folder was made with: the model file (path, size, modification time; for a gate file also
+    its two checkpoints'), the input, the split, the backend and whether pictures are drawn."""
+    def stamp(p: Path) -> list:
+        st = Path(p).stat()
+        return [str(Path(p).resolve()), st.st_size, st.st_mtime_ns]
+
+    path, size, mtime = stamp(source)
+    return {"checkpoint": path, "checkpoint_bytes": size, "checkpoint_mtime_ns": mtime,
+            "parts": [stamp(p) for p in parts], "input": str(input_dir.resolve()), "split": split,
+            "backend": backend, "vis": bool(vis)}
 
 
 def prepare_output(out: Path, identity: dict) -> bool:
@@ -70,7 +80,7 @@ def prepare_output(out: Path, identity: dict) -> bool:
             earlier = json.loads(marker.read_text())
         except (OSError, ValueError) as e:
             raise ConfigError("output", "a folder with a readable predict.json", f"{marker}: {e}") from None
-        for k in ("checkpoint", "checkpoint_bytes", "checkpoint_mtime_ns", "input", "split", "backend"):
+        for k in IDENTITY:
             if earlier.get(k) != identity[k]:
                 raise ConfigError("output", f"the folder of a prediction with the same {k} (to resume it)",
                                   f"{out}: made with {k}={earlier.get(k)!r}, this run has {identity[k]!r}")
@@ -83,6 +93,25 @@ def prepare_output(out: Path, identity: dict) -> bool:
 def _reason(e: BaseException) -> str:
     text = str(e).strip().splitlines()
     return f"{type(e).__name__}: {text[0] if text else ''}" if not isinstance(e, DataFormatError) else str(e)
+
+
+def check_image_shape(deployed, ds, collate) -> None:
+    """An ONNX graph takes the padded image size it was traced at: frames of another size are refused in one line
+    before anything is written (the first frame that loads decides; a frame that does not load is a bad frame)."""
+    want = getattr(deployed.runner, "image_shape", None)
+    if want is None:
+        return
+    for i in range(len(ds)):
+        try:
+            batch = collate([ds[i]])
+        except Exception:  # noqa: BLE001 - a bad frame: reported when its turn comes
+            continue
+        got = tuple(int(v) for v in batch.images.shape[-2:])
+        if got != tuple(want):
+            raise ConfigError("checkpoint", f"an ONNX graph traced for these frames' padded image size {got[0]}x"
+                              f"{got[1]} (re-export it on one of them: lxl-export --dataset-root)",
+                              f"{deployed.source}: traced at {want[0]}x{want[1]}")
+        return
 
 
 def open_input(cfg, input_dir: Path, split: str | None):
@@ -122,9 +151,10 @@ def predict_folder(deployed, input_dir: str | Path, output: str | Path, split: s
         reader.frame_ids = reader.frame_ids[:max(int(max_frames), 0)]
     if not reader.frame_ids:
         raise ConfigError("input", "a folder with radar frames", f"{input_dir}: no frame")
-    prepare_output(out, identity_of(deployed.source, input_dir, split, deployed.backend))
     ds = FrameDataset(reader, build_transforms(cfg, False, deployed.stats))
     collate = Collate(tuple(cfg.dataset.classes), with_images=reader.images)
+    check_image_shape(deployed, ds, collate)
+    prepare_output(out, identity_of(deployed.source, input_dir, split, deployed.backend, deployed.parts, vis))
     pcr = tuple(float(v) for v in cfg.grid.pcr)
     valid_filter = bool(cfg.evaluation.valid_box_filter)
     name = reader.spec.name
@@ -150,10 +180,9 @@ def predict_folder(deployed, input_dir: str | Path, output: str | Path, split: s
             if valid_filter:
                 pred = filter_valid_predictions(pred, pcr)
             lines = prediction_lines(pred)
-            if vis:
-                d = dets[0]
-                pic = frame_picture(sample, d.boxes.float().cpu().numpy(), d.scores.float().cpu().numpy(),
-                                    d.names, pcr, tuple(cfg.dataset.classes), vis_score, title=f"frame {fid}")
+            if vis:  # what the file holds (after the valid-box filter)
+                pic = frame_picture(sample, pred.boxes, pred.scores, list(pred.names), pcr,
+                                    tuple(cfg.dataset.classes), vis_score, title=f"frame {fid}")
                 ok, png = cv2.imencode(".png", pic)
                 if not ok:
                     raise OSError(f"{fid}: OpenCV could not encode the picture")

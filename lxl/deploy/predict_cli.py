@@ -6,7 +6,8 @@
 ``checkpoint`` is an ``lxl-train`` checkpoint (``.pt``, torch) or an ``lxl-export`` file (``.onnx``, onnxruntime);
 ``input`` a folder in the layout of the dataset the checkpoint was trained on (VoD or TJ4DRadSet; labels optional);
 ``split`` an ``ImageSets`` split to restrict to (default: every radar frame of the folder); ``max_frames`` the first N
-of them only. ``output`` is made by
+of them only; ``dataset_root`` where an old checkpoint's training data now lives (to recompute its feature
+statistics). ``output`` is made by
 the command; running again into it resumes (frames already written are skipped); a folder the command did not make
 is refused. Frames that cannot be read or run are named, skipped and listed at the end (exit status 1 then;
 0 when every frame was written). The end prints the frames per second (reading, model, writing).
@@ -22,7 +23,7 @@ KEYS = {"checkpoint": None, "input": None, "output": None, "split": None, "vis":
         "device": "cpu", "threads": None, "progress": "true", "dataset_root": None,
         "max_frames": None}
 USAGE = ("usage: lxl-predict checkpoint=FILE(.pt|.onnx) input=DIR output=DIR [split=NAME] [vis=true] "
-         "[vis_score=0.3] [device=cpu] [threads=N] [progress=true] [max_frames=N]")
+         "[vis_score=0.3] [device=cpu] [threads=N] [progress=true] [max_frames=N] [dataset_root=DIR]")
 
 
 def _bool(key: str, v: str) -> bool:

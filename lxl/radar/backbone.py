@@ -187,5 +187,8 @@ class RadarBranch(nn.Module):
         Returns:
             (B, out_channels, grid.ny, grid.nx) radar BEV map (VoD: (B, 384, 160, 160)).
         """
-        bev = self.pillars(points, mask)  # (B, C_pfn, pillar_ny, pillar_nx)
-        return self.neck(self.backbone(bev))
+        return self.from_canvas(self.pillars(points, mask))  # (B, C_pfn, pillar_ny, pillar_nx)
+
+    def from_canvas(self, canvas: Tensor) -> Tensor:
+        """SECOND + FPN on the pillar canvas (B, C_pfn, pillar_ny, pillar_nx)."""
+        return self.neck(self.backbone(canvas))

@@ -309,6 +309,9 @@ class PillarEncoder(nn.Module):
         Returns:
             (B, out_channels, pillar_ny, pillar_nx) pillar BEV map.
         """
-        pillars = self.pillarize(points, mask)
+        return self.encode(self.pillarize(points, mask), points.shape[0])
+
+    def encode(self, pillars: Pillars, batch_size: int) -> Tensor:
+        """The pillar feature net and the scatter of a pillarisation (the exported graph starts here)."""
         feats = self.pfn(pillars.points, pillars.num_points, pillars.coords)  # (M, C)
-        return self.scatter(feats, pillars.coords, points.shape[0])
+        return self.scatter(feats, pillars.coords, batch_size)

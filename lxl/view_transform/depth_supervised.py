@@ -87,6 +87,8 @@ class DepthSupervised(ViewTransform):
         return radar_depth_loss(inp.depth, self.depth_targets(inp), self.depth_loss_weight)
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
-        aux = {"vt/depth": self.depth_loss(inp)}
+        # the loss needs the radar points; inference without them (the exported graph) has no loss to compute
+        inference = not self.training and inp.radar_points is None
+        aux = {} if inference else {"vt/depth": self.depth_loss(inp)}
         res = self.lifter(inp)  # voxels (B, C, Z, Y, X), exactly depth_sampling's
         return ViewTransformOutput(bev=self.compress(res.folded), aux_losses=aux, voxels=res.voxels)

@@ -163,6 +163,15 @@ def test_lxl_gate_end_to_end_and_its_gate_file_runs_in_lxl_predict(tmp_path, smo
     # a second lxl-gate into the same folder is refused; the report is not overwritten without --overwrite
     r = subprocess.run(args, env=lxl_env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 2 and "--out: expected a new folder" in r.stderr
+    # mistakes found before anything is written: an LXL-R run as --lxl, the same LXL seed twice
+    for lxl, lxl_r, needle in (([runs["lxl_r"]], [runs["lxl"]], "lxl: a camera model (LXL), lxl_r: a radar-only"),
+                               ([runs["lxl"]] * 2, [runs["lxl_r"]] * 2, "LXL runs of distinct seeds")):
+        bad = [sys.executable, "-m", "lxl.deploy.gate_cli", "--lxl", *map(str, lxl), "--lxl-r", *map(str, lxl_r),
+               "--out", str(tmp_path / "never"), "--no-progress"]
+        r = subprocess.run(bad, env=lxl_env, capture_output=True, text=True, timeout=600)
+        lines = [x for x in r.stderr.splitlines() if x.strip()]
+        assert r.returncode == 2 and len(lines) == 1 and needle in lines[0], r.stderr[-2000:]
+        assert not (tmp_path / "never").exists()
     # the gate file is a model lxl-predict runs: a gate that fires on every frame gives LXL-R's files
     gate = json.loads((gate_out / "s0" / "gate.json").read_text())
     gate["thresholds"] = {"luminance_low": 2.0, "luminance_high": None, "saturated_high": None}

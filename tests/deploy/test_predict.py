@@ -110,6 +110,48 @@ def test_a_second_run_resumes_and_other_folders_are_refused(trained, tmp_path):
     assert json.loads((out / MARKER).read_text()) == marker
 
 
+def test_pictures_and_a_changed_checkpoint_or_setting_is_not_resumed(trained, tmp_path):
+    import cv2
+
+    path, cfg, model, stats = trained
+    out = tmp_path / "out"
+    s = predict_folder(load_deployed(path), cfg.dataset.root, out, split="val", vis=True, progress=False,
+                       log=lambda m: None)
+    pics = sorted((out / "vis").glob("*.png"))
+    assert [p.stem for p in pics] == s.predicted
+    img = cv2.imread(str(pics[0]))
+    assert img.shape[1] > 968 and img.shape[0] > 300  # image view (968 wide) beside the BEV, legend below
+    # resuming without pictures would leave the folder half-drawn: refused, as a changed checkpoint is
+    with pytest.raises(ConfigError, match="same vis"):
+        predict_folder(load_deployed(path), cfg.dataset.root, out, split="val", progress=False)
+    copy = tmp_path / "copy.pt"
+    shutil.copy(path, copy)
+    predict_folder(load_deployed(copy), cfg.dataset.root, tmp_path / "c", split="val", max_frames=1,
+                   progress=False, log=lambda m: None)
+    os.utime(copy, ns=(1, 1))  # the checkpoint changed since
+    with pytest.raises(ConfigError, match="same checkpoint_mtime_ns"):
+        predict_folder(load_deployed(copy), cfg.dataset.root, tmp_path / "c", split="val", progress=False)
+    # the prediction files follow the umask (written through a temporary file, then renamed)
+    mode = (out / PRED_DIR / f"{s.predicted[0]}.txt").stat().st_mode & 0o777
+    um = os.umask(0)
+    os.umask(um)
+    assert mode == 0o666 & ~um
+
+
+def test_an_onnx_file_of_another_image_size_is_refused_before_anything_is_written(trained, tmp_path):
+    pytest.importorskip("onnxruntime")
+    from lxl.deploy.cli import main as export_main
+
+    path, cfg, _, _ = trained
+    assert export_main([str(path), "--out", str(tmp_path / "m.onnx")]) == 0
+    dep = load_deployed(tmp_path / "m.onnx", threads=1)
+    h, w = dep.runner.image_shape
+    dep.runner.image_shape = (h + 32, w)  # as if traced on frames of another camera
+    with pytest.raises(ConfigError, match=f"padded image size {h}x{w}"):
+        predict_folder(dep, cfg.dataset.root, tmp_path / "out", progress=False)
+    assert not (tmp_path / "out").exists()
+
+
 def test_bad_frames_are_named_skipped_and_listed(trained, tmp_path, capsys):
     path, cfg, _, _ = trained
     rec = _recording(cfg, tmp_path)
