@@ -269,12 +269,12 @@ def render(pairs: list[dict], boot, metrics: list[str], command: str) -> str:
     if main is not None:
         verdict = ("helps" if main.ci95[0] > 0 else "hurts" if main.ci95[1] < 0 else
                    "neither helps nor hurts resolvably")
+        text = (f"On this data the gate {verdict} over LXL alone: {main.delta:+.2f} 3D mAP ({primary}), 95 % "
+                f"interval [{main.ci95[0]:+.2f}, {main.ci95[1]:+.2f}].")
         if all(Thresholds.from_dict(p["result"]["thresholds"]).off for p in pairs):
-            verdict = ("stayed off for every pair (no threshold raised the gated train AP above LXL's), so the "
-                       "gated model is LXL")
-        lines += ["", "## Does the gate help?", "",
-                  f"On this data the gate {verdict} over LXL alone: {main.delta:+.2f} 3D mAP ({primary}), 95 % "
-                  f"interval [{main.ci95[0]:+.2f}, {main.ci95[1]:+.2f}]."]
+            text = ("On this data the gate does not help: it stayed off for every pair (no threshold raised the "
+                    "gated train AP above LXL's), so the gated model is LXL on every validation frame.")
+        lines += ["", "## Does the gate help?", "", text]
         base = {d.metric: d for d in boot.differences if d.row == "lxl" and d.reference == "lxl_r"}
         for v in values:
             d = base.get(f"{mn.tag_region(TAG, v)}/mAP_3d")
