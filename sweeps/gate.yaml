@@ -1,5 +1,5 @@
 # The illumination-gate study (docs/deployment.md): LXL and LXL-R trained on the small preset's world with low-sun
-# glare in its over-exposed frames (conf/dataset_preset/vod_synth_small_glare.yaml), the runs lxl-gate pairs to
+# glare in its over-exposed frames (conf/dataset/vod_synth_glare.yaml), the runs lxl-gate pairs to
 # choose the gate on the train split and compare LXL, LXL-R and the gated model on validation (reports/gated.md).
 # Not a table of the paper: the paper proposes the gate without measuring it.
 name: gate
@@ -12,7 +12,7 @@ presets:
     experiment: small
     overrides:
       - trainer.checkpoint_every=50
-      - dataset_preset=vod_synth_small_glare
+      - dataset=vod_synth_glare
   smoke:
     experiment: smoke
     overrides:

@@ -1,7 +1,7 @@
 """``lxl-gate``: build the illumination-gated detector from LXL and LXL-R runs and measure whether the gate helps.
 
-    lxl-gate --lxl outputs/ablation_small/runs/lxl_occupancy-s{0,1,2} \\
-             --lxl-r outputs/ablation_small/runs/lxl_r-s{0,1,2} --out outputs/gate_small --report reports/gated.md
+    lxl-gate --lxl outputs/gate_small/runs/lxl_occupancy-s{0,1,2} \\
+             --lxl-r outputs/gate_small/runs/lxl_r-s{0,1,2} --out outputs/gate_small_eval --report reports/gated.md
 
 Runs are paired in the order given (the i-th LXL with the i-th LXL-R; their seeds are recorded). For each pair
 (:mod:`lxl.deploy.gate` has the method): both checkpoints predict the **train** split, where the thresholds are
