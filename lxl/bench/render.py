@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from lxl.bench.common import CACHING_MALLOC_ENV, PRESETS, RADAR_POINTS_PER_FRAME
@@ -104,8 +106,10 @@ def markdown(res: dict) -> str:
         la = r.get("load_avg_1min")
         return f"{la[0]:.2f}-{la[1]:.2f}" if la else "-"
 
-    lines += ["| view transform (lift) | fast fwd ms | literal fwd ms | speed-up | fast fwd+bwd ms | "
-              "literal fwd+bwd ms | speed-up | LUT build ms | load |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    if res["view_transform"]:  # a skipped section (--skip vt) leaves no empty table
+        lines += ["| view transform (lift) | fast fwd ms | literal fwd ms | speed-up | fast fwd+bwd ms | "
+                  "literal fwd+bwd ms | speed-up | LUT build ms | load |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name, r in res["view_transform"].items():
         lines.append(f"| {name} | {r['fast_ms']:.1f} | {r['literal_ms']:.1f} | {r['speedup']:.1f}x | "
                      f"{r['fast_fwd_bwd_ms']:.1f} | {r['literal_fwd_bwd_ms']:.1f} | {r['speedup_fwd_bwd']:.1f}x | "
@@ -115,8 +119,10 @@ def markdown(res: dict) -> str:
         lines += ["", f"crn_occupancy / lxl_occupancy lift time: fast {r['fast_ms']:.2f}x, literal "
                   f"{r['literal_ms']:.2f}x, fast fwd+bwd {r['fast_fwd_bwd_ms']:.2f}x."]
     lp = res["lss_pooling"]
-    lines += ["", f"LSS pooling (lss_splat, forward): ranks + embedding_bag {lp['fast_ms']:.1f} ms vs "
-              f"materialise-then-scatter {lp['literal_ms']:.1f} ms: **{lp['speedup']:.1f}x** (load {load(lp)}).", ""]
+    if not math.isnan(lp["speedup"]):  # NaN: the section was skipped (--skip lss)
+        lines += ["", f"LSS pooling (lss_splat, forward): ranks + embedding_bag {lp['fast_ms']:.1f} ms vs "
+                  f"materialise-then-scatter {lp['literal_ms']:.1f} ms: **{lp['speedup']:.1f}x** (load {load(lp)}).",
+                  ""]
     titles = {"lxl": "LXL (lxl_occupancy)", "lxl_r": "LXL-R (radar only)"}
     titles.update({k: f"LXL with view_transform={k.partition('+')[2]}" for k in res["model"] if k not in titles})
     for key, title in titles.items():
@@ -147,7 +153,8 @@ def markdown(res: dict) -> str:
     if res.get("onnx"):
         lines += onnx_markdown(res["onnx"])
     t = res["targets"]
-    lines += ["| target | measured | met |", "|---|---:|:---:|"]
+    if t:
+        lines += ["| target | measured | met |", "|---|---:|:---:|"]
     for name, r in t.items():
         lines.append(f"| {name} | {r['value']:.2f} (need {r['need']}) | {'yes' if r['met'] else 'no'} |")
     return "\n".join(lines) + "\n"

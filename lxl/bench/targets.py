@@ -95,8 +95,9 @@ def targets(res: dict, need: dict) -> dict:
         out["lxl_occupancy lift speed-up vs literal"] = {"value": v, "need": f">= {need['lift_speedup_min']}",
                                                           "met": v >= need["lift_speedup_min"]}
     v = res["lss_pooling"]["speedup"]
-    out["lss pooling speed-up vs materialise-then-scatter"] = {
-        "value": v, "need": f">= {need['lss_pooling_speedup_min']}", "met": v >= need["lss_pooling_speedup_min"]}
+    if v == v:  # NaN: the section was skipped (--skip lss): no target to judge
+        out["lss pooling speed-up vs materialise-then-scatter"] = {
+            "value": v, "need": f">= {need['lss_pooling_speedup_min']}", "met": v >= need["lss_pooling_speedup_min"]}
     if "lxl" in res["model"] and "fp32" in res["model"]["lxl"]:
         r = res["model"]["lxl"]["fp32"]["floor_ratio"]
         out["LXL fp32 latency / floor"] = {"value": r, "need": f"<= {need['floor_ratio_max']}",

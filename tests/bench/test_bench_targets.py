@@ -68,3 +68,9 @@ def test_another_thresholds_file_is_read_as_written(tmp_path, thresholds):
 def test_a_missing_thresholds_file_is_named(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.yaml"):
         load_thresholds(tmp_path / "nope.yaml")
+
+
+def test_a_skipped_section_is_not_judged(thresholds):
+    """``--skip lss`` leaves the pooling's speed-up NaN: no target row (it would read as a missed target)."""
+    res = {"view_transform": {}, "lss_pooling": {"speedup": float("nan")}, "model": {}}
+    assert targets(res, thresholds.targets) == {}
