@@ -217,16 +217,3 @@ def read_gate_file(path: Path) -> dict:
     if not isinstance(d, dict) or d.get("kind") != GATE_KIND or not {"lxl", "lxl_r", "thresholds"} <= set(d):
         raise ConfigError("checkpoint", "a gate file written by lxl-gate (kind, lxl, lxl_r, thresholds)", str(path))
     return d
-
-
-def load_gated(path: Path, device: str = "cpu"):
-    """A :class:`lxl.deploy.load.Deployed` gated detector from a gate file (its two checkpoints' paths)."""
-    from lxl.deploy.load import Deployed, load_checkpoint
-
-    d = read_gate_file(path)
-    m1, c1, s1 = load_checkpoint(d["lxl"])
-    m2, c2, s2 = load_checkpoint(d["lxl_r"])
-    compatible(c1, c2, s1, s2, f"checkpoint ({path})")
-    m1, m2 = m1.to(device), m2.to(device)
-    runner = GatedDetector(m1, m2, Thresholds.from_dict(d["thresholds"], f"{path}: thresholds"))
-    return Deployed(m1, runner, c1, s1, "torch (gated)", Path(path), parts=(Path(d["lxl"]), Path(d["lxl_r"])))

@@ -134,8 +134,6 @@ def load_deployed(path: str | Path, device: str = "cpu", threads: int | None = N
                           ".json (lxl-gate)",
                           f"{path}: no such file")
     if path.suffix == ".json":  # a gate file of lxl-gate: LXL and LXL-R behind the illumination gate
-        from lxl.deploy.gate import load_gated
-
         if threads:
             torch.set_num_threads(int(threads))
         return load_gated(path, device)
@@ -163,3 +161,16 @@ def load_deployed(path: str | Path, device: str = "cpu", threads: int | None = N
     model, cfg, stats = load_checkpoint(path, dataset_root)
     model = model.to(device)
     return Deployed(model, model, cfg, stats, "torch", path)
+
+
+def load_gated(path: Path, device: str = "cpu"):
+    """A :class:`Deployed` gated detector from an ``lxl-gate`` gate file (its two checkpoints' paths)."""
+    from lxl.deploy.gate import GatedDetector, Thresholds, compatible, read_gate_file
+
+    d = read_gate_file(path)
+    m1, c1, s1 = load_checkpoint(d["lxl"])
+    m2, c2, s2 = load_checkpoint(d["lxl_r"])
+    compatible(c1, c2, s1, s2, f"checkpoint ({path})")
+    m1, m2 = m1.to(device), m2.to(device)
+    runner = GatedDetector(m1, m2, Thresholds.from_dict(d["thresholds"], f"{path}: thresholds"))
+    return Deployed(m1, runner, c1, s1, "torch (gated)", Path(path), parts=(Path(d["lxl"]), Path(d["lxl_r"])))

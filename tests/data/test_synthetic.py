@@ -85,10 +85,13 @@ def test_the_knobs_live_in_one_yaml_file_and_the_manifest_records_them_all(tmp_p
         assert SynthConfig.from_node(tweaked, fmt).pitch_jitter == 0.0
     root = generate_dataset(tmp_path / "m", SynthConfig(**dict(TINY, frames=1)), progress=False)
     manifest = json.loads((root / MANIFEST).read_text())
-    assert set(manifest) == set(KNOBS) | {"frames", "seed", "format", "image_size", "version"}
+    # every knob, except glare at its default 0 (off: left out, so manifests made before the knob stay valid)
+    recorded = set(KNOBS) - {"glare"}
+    assert set(manifest) == recorded | {"frames", "seed", "format", "image_size", "version"}
     assert manifest["version"] == 3 and manifest["sequence_frames"] == 3 and manifest["image_size"] == [128, 80]
-    assert {k: manifest[k] for k in KNOBS if k != "sequence_frames"} == {
-        k: list(v) if isinstance(v, list) else v for k, v in shared.items() if k != "sequence_frames"}
+    assert {k: manifest[k] for k in recorded if k != "sequence_frames"} == {
+        k: list(v) if isinstance(v, list) else v for k, v in shared.items() if k not in ("sequence_frames", "glare")}
+    assert shared["glare"] == 0.0
 
 
 @pytest.mark.parametrize(("change", "message"), [
