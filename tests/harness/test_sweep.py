@@ -26,7 +26,7 @@ ABLATION_ROWS = ["lss_splat", "sampling", "depth_supervised", "crn_occupancy", "
                  "oracle_depth", "lxl_r"]
 
 
-@pytest.mark.parametrize("name", ["ablation", "vod_main", "tj4d_main", "lifts"])
+@pytest.mark.parametrize("name", ["ablation", "vod_main", "tj4d_main", "lifts", "schedule"])
 def test_sweep_files_are_complete(name):
     spec = load_sweep(ROOT / "sweeps" / f"{name}.yaml")
     assert {"paper", "small", "smoke"} <= set(spec.presets)
