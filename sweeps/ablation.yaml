@@ -8,7 +8,7 @@ presets:
   paper:                      # the paper's schedule and model on the configured dataset
     experiment: lxl_vod
     overrides: []
-  small:                      # CPU: the README's main job (3 seeds on 2 cores, fp32: 64 min; docs/main_job.md)
+  small:                      # CPU: the README's main job (3 seeds on 2 cores, fp32: 36 min; docs/main_job.md)
     experiment: small         # model sizes and the CPU schedule (conf/schedule/cpu.yaml)
     overrides:
       - trainer.checkpoint_every=50
