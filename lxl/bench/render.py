@@ -223,9 +223,13 @@ def train_markdown(res: dict) -> list[str]:
 
     for name, r in res["models"].items():
         up = (f"{r['fp32']['median_ms'] / r['fp32_cache']['median_ms']:.2f}x" if "fp32_cache" in r else "-")
-        best = r.get("bf16_cache") or r.get("bf16") or r.get("fp32_cache")
+        best = r.get("bf16_cache")  # the column's one meaning: bf16 with the cache against plain fp32
         vs = f"{r['fp32']['median_ms'] / best['median_ms']:.2f}x" if best else "-"
         la = r.get("load_avg_1min")
         lines.append(f"| {name} | {cell(r, 'fp32')} | {cell(r, 'fp32_cache')} | {cell(r, 'bf16')} | "
                      f"{cell(r, 'bf16_cache')} | {up} | {vs} | " + (f"{la[0]:.2f}-{la[1]:.2f}" if la else "-") + " |")
+    if not any("bf16" in r for r in res["models"].values()):
+        lines += ["", "bf16 not run: the device has no native bf16 (lxl.bench.machine.bf16_supported), where "
+                  "PyTorch's reference bf16 kernels are far slower than fp32 and `trainer.precision: auto` trains "
+                  "in fp32."]
     return lines + [""]

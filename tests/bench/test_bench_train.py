@@ -24,3 +24,7 @@ def test_train_step_cells_and_markdown():
     row = next(line for line in md.splitlines() if line.startswith("| sampling |"))
     assert f"| {r['fp32']['median_ms']:.0f} | {r['fp32_cache']['median_ms']:.0f} |" in row
     assert next(line for line in md.splitlines() if line.startswith("| lxl_r |")).count("| - |") >= 2
+    if "bf16" not in precisions:  # no bf16 cells: the bf16 ratio column is empty, and the section says why
+        assert row.rstrip().split("|")[-3].strip() == "-" and "bf16 not run" in md
+    else:
+        assert f"{r['fp32']['median_ms'] / r['bf16_cache']['median_ms']:.2f}x" in row and "bf16 not run" not in md
