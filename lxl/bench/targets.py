@@ -29,19 +29,12 @@ class Thresholds:
     path: str
 
     def as_dict(self) -> dict:
-        """The thresholds with the file as :func:`portable_path` writes it (a report names no machine's folders)."""
-        return {"path": portable_path(self.path), "targets": dict(self.targets),
+        """The thresholds with the file as a committed report names it (:func:`lxl.report.runs.display_path`: no
+        machine's folders)."""
+        from lxl.report.runs import display_path
+
+        return {"path": display_path(self.path), "targets": dict(self.targets),
                 "precision": dataclasses.asdict(self.precision)}
-
-
-def portable_path(path: str | Path) -> str:
-    """``path`` as a report records it: relative to lxl's repository when inside it (the default
-    ``conf/bench.yaml``), else relative to the current directory when inside that, else as given."""
-    p = Path(path).absolute()
-    for base in (Path(__file__).resolve().parents[2], Path.cwd()):  # lxl/bench/targets.py -> the repository
-        if p.is_relative_to(base):
-            return p.relative_to(base).as_posix()
-    return str(path)
 
 
 def default_thresholds_path() -> Path:

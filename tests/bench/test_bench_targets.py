@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from lxl.bench.precision import PrecisionTolerance
-from lxl.bench.targets import TARGET_KEYS, default_thresholds_path, load_thresholds, portable_path, targets
+from lxl.bench.targets import TARGET_KEYS, default_thresholds_path, load_thresholds, targets
 
 
 def test_the_thresholds_file_holds_every_key(thresholds):
@@ -19,14 +19,14 @@ def test_the_thresholds_file_holds_every_key(thresholds):
     assert thresholds.as_dict()["path"] == "conf/bench.yaml"  # the report names no machine's folders
 
 
-def test_a_report_records_the_thresholds_file_without_machine_folders(tmp_path, monkeypatch):
-    outside = tmp_path / "mine.yaml"
-    assert portable_path(str(default_thresholds_path())) == "conf/bench.yaml"
+def test_a_report_records_the_thresholds_file_without_machine_folders(thresholds, tmp_path, monkeypatch):
+    outside = dataclasses.replace(thresholds, path=str(tmp_path / "mine" / "bench.yaml"))
     monkeypatch.chdir(tmp_path)
-    assert portable_path(outside) == "mine.yaml"  # under the current folder: relative to it
+    assert outside.as_dict()["path"] == "mine/bench.yaml"  # under the current folder: relative to it
     (tmp_path / "elsewhere").mkdir()
     monkeypatch.chdir(tmp_path / "elsewhere")
-    assert portable_path(outside) == outside.as_posix()  # elsewhere: as the user gave it
+    assert outside.as_dict()["path"] == "mine/bench.yaml"  # elsewhere: its last two components, never absolute
+    assert thresholds.as_dict()["path"] == "conf/bench.yaml"
 
 
 def test_targets_take_their_thresholds_as_parameters(thresholds):
