@@ -21,11 +21,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[dev,deploy]"
 	touch $(STAMP)
 
-# Main job: synthetic data -> image encoder pretraining (once, cached) -> ablation sweep (8 rows x $(SEEDS) seeds,
+# Main job: synthetic data -> image encoder pretraining (once, cached; before the sweep, so that it has both cores
+# rather than one job's thread while the other job waits for it) -> ablation sweep (8 rows x $(SEEDS) seeds,
 # small preset, frozen features cached once) -> reports/ablation.md / .json / .png
 demo: $(STAMP)
 	$(BIN)/lxl-data synth --out $(DATA) --frames 600 --seed 0 --image-size 1936x1216 --set val_fraction=0.5 --set max_range=24
 	$(BIN)/lxl-data check --root $(DATA) --dataset vod --split val --quiet
+	$(BIN)/lxl-pretrain experiment=small
 	$(BIN)/lxl-sweep sweeps/ablation.yaml --preset small --seeds $(SEEDS) --launcher joblib --jobs $(JOBS) --output $(OUT)
 	$(BIN)/lxl-report sweeps/ablation.yaml --preset small --output $(OUT) --report reports/ablation.md --overwrite
 

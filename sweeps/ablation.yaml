@@ -8,10 +8,13 @@ presets:
   paper:                      # the paper's schedule and model on the configured dataset
     experiment: lxl_vod
     overrides: []
-  small:                      # CPU: the README's main job (3 seeds on 2 cores, fp32: 36 min; docs/main_job.md)
+  small:                      # CPU: the README's main job (3 seeds on 2 cores, fp32; docs/main_job.md)
     experiment: small         # model sizes and the CPU schedule (conf/schedule/cpu.yaml)
     overrides:
       - trainer.checkpoint_every=50
+      # the 30-minute budget's cut (docs/main_job.md §4): training stops after 340 of the schedule's 450 steps,
+      # 40 steps into the third epoch (after the lr decay)
+      - trainer.max_steps=340
   smoke:                      # tests
     experiment: smoke
     overrides:

@@ -174,12 +174,16 @@ class Trainer:
         if self.tc.feature_cache and self.features is None:
             log.info("trainer.feature_cache=%s: a radar-only model has no image features to cache",
                      self.tc.feature_cache)
-        self.train_collate = self.collate
-        if self.features is not None:  # training reads the cached features: its frames need no image decoded
+        self.train_collate = self.val_collate = self.collate
+        self.val_predict_set = self.val_set  # what validation predicts from (visualise reads self.val_set)
+        if self.features is not None:  # training and validation read the cached features: no image is decoded
             reader = copy.copy(self.train_set.reader)
             reader.images = False  # the image size then comes from the file's header
             self.train_set.reader = reader
-            self.train_collate = Collate(tuple(cfg.dataset.classes), with_images=False)
+            self.train_collate = self.val_collate = Collate(tuple(cfg.dataset.classes), with_images=False)
+            self.val_predict_set = copy.copy(self.val_set)
+            self.val_predict_set.reader = copy.copy(self.val_set.reader)
+            self.val_predict_set.reader.images = False  # the drawn frames' images come from self.val_set
         self.net = self.model
         if self.dist.world > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
@@ -269,8 +273,8 @@ class Trainer:
                           collate_fn=self.train_collate, generator=g, persistent_workers=False)
 
     def val_loader(self) -> DataLoader:
-        return DataLoader(self.val_set, batch_size=int(self.tc.eval_batch_size), shuffle=False,
-                          num_workers=int(self.tc.num_workers), collate_fn=self.collate)
+        return DataLoader(self.val_predict_set, batch_size=int(self.tc.eval_batch_size), shuffle=False,
+                          num_workers=int(self.tc.num_workers), collate_fn=self.val_collate)
 
     def train_epoch(self, epoch: int) -> dict[str, float]:
         s = self.state
@@ -440,7 +444,8 @@ class Trainer:
         self.last_val = None
         metrics[mn.META]["valid_box_filter"] = bool(self.cfg.evaluation.valid_box_filter)
         final = {**metrics, "losses": {k: v for k, v in losses.items() if k.startswith("loss/")},
-                 "best_epoch": s.best_epoch, "epochs": s.epoch, "steps": s.global_step, "config_hash": self.hash}
+                 "best_epoch": s.best_epoch, "epochs": s.epoch, "steps": s.global_step,
+                 "steps_per_epoch": self.steps_per_epoch, "config_hash": self.hash}
         write_json_atomic(self.run_dir / "final_metrics.json", final)
         self.tracker.log_metrics({f"final/{k}": v for k, v in flatten_metrics(metrics).items()}, step=s.epoch)
         self.tracker.log_artifact(self.run_dir / "final_metrics.json")

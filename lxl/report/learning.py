@@ -40,7 +40,9 @@ History = Callable[[str, str], Sequence[tuple[int, float, int]]]  # (run id, key
 @dataclass(frozen=True)
 class Curve:
     """One run's headline metric at each validated epoch (ascending); ``steps_per_epoch`` None when the run does
-    not tell it (then the optimiser step of an epoch is unknown)."""
+    not tell it (then the optimiser step of an epoch is unknown); ``final_step`` the run's last optimiser step
+    (None when unknown), below ``epochs[-1] * steps_per_epoch`` when ``trainer.max_steps`` stopped it inside its
+    last epoch."""
 
     row: str
     seed: int
@@ -49,16 +51,28 @@ class Curve:
     epochs: tuple[int, ...]
     values: tuple[float, ...]
     steps_per_epoch: int | None = None
+    final_step: int | None = None
 
     @property
     def steps(self) -> tuple[int, ...] | None:
-        """The optimiser step at each validated epoch (None when unknown)."""
-        return None if self.steps_per_epoch is None else tuple(e * self.steps_per_epoch for e in self.epochs)
+        """The optimiser step at each validated epoch (None when unknown); the last epoch's is the run's last step
+        when the run stopped inside it."""
+        if self.steps_per_epoch is None:
+            return None
+        last = self.final_step if self.final_step is not None else self.epochs[-1] * self.steps_per_epoch
+        return tuple(min(e * self.steps_per_epoch, last) for e in self.epochs)
+
+    @property
+    def partial_last_epoch(self) -> bool:
+        """Whether ``trainer.max_steps`` stopped the run inside its last validated epoch."""
+        s = self.steps
+        return s is not None and s[-1] < self.epochs[-1] * int(self.steps_per_epoch)
 
     def as_dict(self) -> dict:
         return {"row": self.row, "seed": self.seed, "run": self.run_id, "metric": self.metric,
                 "epochs": list(self.epochs), "values": list(self.values),
-                "steps_per_epoch": self.steps_per_epoch, "steps": None if self.steps is None else list(self.steps)}
+                "steps_per_epoch": self.steps_per_epoch, "steps": None if self.steps is None else list(self.steps),
+                "final_step": self.final_step}
 
 
 @dataclass(frozen=True)
@@ -94,20 +108,47 @@ def mlflow_history(uri: str) -> History:
     return metric_history(uri)
 
 
-def steps_per_epoch(record: ReportRun) -> int | None:
-    """The optimiser steps of one epoch of a run, from its ``final_metrics.json`` (``steps`` / ``epochs``), when
-    every epoch was whole: ``steps`` a multiple of ``epochs`` and below ``trainer.max_steps`` (a run stopped by
-    ``max_steps`` may end inside an epoch). None when the file is missing or does not tell."""
+def _final_metrics(record: ReportRun) -> dict | None:
+    """The run's ``final_metrics.json`` (None when missing or unreadable)."""
     run_dir = record.tags.get("run_dir")
     f = Path(run_dir) / "final_metrics.json" if run_dir else None
     if f is None or not f.is_file():
         return None
-    max_steps = record.params.get("trainer.max_steps", "None")
     try:
         final = json.loads(f.read_text())
+    except (OSError, ValueError):
+        return None
+    return final if isinstance(final, dict) else None
+
+
+def final_step(record: ReportRun) -> int | None:
+    """The run's last optimiser step (``final_metrics.json``'s ``steps``; None when it does not tell)."""
+    final = _final_metrics(record)
+    try:
+        return None if final is None else int(final["steps"])
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def steps_per_epoch(record: ReportRun) -> int | None:
+    """The optimiser steps of one epoch of a run, from its ``final_metrics.json``: its ``steps_per_epoch`` (written
+    since the trainer records it), else ``steps`` / ``epochs`` when every epoch was whole: ``steps`` a multiple of
+    ``epochs`` and below ``trainer.max_steps`` (a run stopped by ``max_steps`` may end inside an epoch). None when
+    the file is missing or does not tell."""
+    final = _final_metrics(record)
+    if final is None:
+        return None
+    if final.get("steps_per_epoch") is not None:
+        try:
+            spe = int(final["steps_per_epoch"])
+        except (TypeError, ValueError):
+            return None
+        return spe if spe > 0 else None
+    max_steps = record.params.get("trainer.max_steps", "None")
+    try:
         steps, epochs = int(final["steps"]), int(final["epochs"])
         capped = max_steps not in ("None", "null", "", "0") and steps >= int(float(max_steps))
-    except (OSError, ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError):
         return None
     if epochs <= 0 or steps <= 0 or steps % epochs or capped:
         return None
@@ -137,7 +178,7 @@ def collect_curves(records: Sequence[ReportRun], protocol: str, history: History
             continue
         epochs = tuple(sorted(latest))
         curves.append(Curve(r.row, r.seed, r.run_id, metric, epochs, tuple(latest[e][1] for e in epochs),
-                            steps_per_epoch(r)))
+                            steps_per_epoch(r), final_step(r)))
     rank = {row: i for i, row in enumerate(row_order)}
     return sorted(curves, key=lambda c: (rank.get(c.row, len(rank)), c.row, c.seed))
 
@@ -190,6 +231,12 @@ def render_learning(curves: Sequence[Curve], row_order: Sequence[str], n_runs: i
             spe = "—" if c.steps_per_epoch is None else str(c.steps_per_epoch)
             lines.append(f"| {row} | {c.seed} | {spe} | " + " | ".join(cells) + " |")
     lines.append("")
+    partial = [c for c in curves if c.partial_last_epoch]
+    if partial:
+        ends = sorted({(c.epochs[-1], c.steps[-1], c.steps_per_epoch) for c in partial})
+        said = "; ".join(f"epoch {e} ends at step {st} instead of {e * spe}" for e, st, spe in ends)
+        lines += [f"{len(partial)} of these runs stopped inside their last epoch (`trainer.max_steps`), which is "
+                  f"validated where it stopped: {said}.", ""]
     changes, readings = [], []
     for row in rows:
         ch = last_change(curves, row)

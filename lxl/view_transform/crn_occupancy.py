@@ -12,8 +12,10 @@ the prior alone give every empty cell of the frustum a non-zero occupancy), whic
 result; so, as sparse convs would, the output of every conv block and the occupancy are masked to the occupied
 cells dilated by ``occ_mask_radius`` cells (a ``(2r+1)^3`` cube over depth bins, rows and columns, i.e. Chebyshev
 distance <= r): 0 keeps the occupied cells only (submanifold sparse convs), r > 0 also their neighbours (the active
-set of r regular sparse conv layers), null turns the mask off (the dense spreading). Unlike a sparse conv, the
-BatchNorm statistics are still taken over the whole frustum. The 4-D radar measures elevation, so the grid is 3-D
+set of r regular sparse conv layers), null turns the mask off (the dense spreading). With a mask, the convs run
+as sparse convs do: only at the kept cells (:func:`sparse_conv3d`: each kept cell gathers its 27 neighbours, the
+cells outside the mask entering as zeros), and the BatchNorm statistics are taken over the kept cells (as spconv's
+BatchNorm over the active sites). The 4-D radar measures elevation, so the grid is 3-D
 rather than CRN's 2-D (depth x width) map, and since the lift is sampling rather than splatting, the occupancy is
 resampled trilinearly at every voxel centre's (u, v, d), exactly as the depth is, and multiplies the plain sampled image
 features: ``voxels = cat(sum_l F_l D_l, (sum_l F_l) O_crn)``, then height compression with 2 C_I channels per
@@ -120,10 +122,48 @@ def occupied_mask(cells: torch.Tensor, radius: int) -> torch.Tensor:
     return F.max_pool3d(occupied, 2 * radius + 1, stride=1, padding=radius)  # a cube-shaped binary dilation
 
 
+def neighbour_index(active: torch.Tensor, shape: tuple[int, int, int, int]) -> torch.Tensor:
+    """For each active cell, the row of each of its 27 neighbours in the active list (``M`` where the neighbour is
+    not active or outside the grid), in ``Conv3d`` weight order (depth, row, column offsets -1, 0, +1, last fastest).
+
+    Args:
+        active: (M, 4) long ``(b, d, y, x)`` of the active cells.
+        shape: ``(B, D, h, w)`` of the grid.
+
+    Returns:
+        (M, 27) long.
+    """
+    b, d, h, w = shape
+    m = active.shape[0]
+    table = torch.full((b, d + 2, h + 2, w + 2), m, dtype=torch.long, device=active.device)  # a 1-cell border of M
+    ab, ad, ay, ax = active.unbind(1)
+    table[ab, ad + 1, ay + 1, ax + 1] = torch.arange(m, device=active.device)
+    offsets = torch.tensor([(i, j, k) for i in range(3) for j in range(3) for k in range(3)], device=active.device)
+    return table[ab[:, None], ad[:, None] + offsets[:, 0], ay[:, None] + offsets[:, 1], ax[:, None] + offsets[:, 2]]
+
+
+def sparse_conv3d(feats: torch.Tensor, neighbours: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """A 3x3x3 convolution (stride 1, padding 1, no bias) evaluated at the active cells only, every other cell
+    being zero: what ``F.conv3d`` of the zero-filled grid gives at those cells (a submanifold sparse conv).
+
+    Args:
+        feats: (M, C_in) features of the active cells.
+        neighbours: (M, 27) :func:`neighbour_index`.
+        weight: (C_out, C_in, 3, 3, 3) a ``Conv3d`` weight.
+
+    Returns:
+        (M, C_out).
+    """
+    padded = torch.cat([feats, feats.new_zeros(1, feats.shape[1])])  # row M: the zero of the inactive cells
+    gathered = padded[neighbours].flatten(1)  # (M, 27, C_in) -> (M, 27 * C_in), offset-major
+    return gathered @ weight.permute(0, 2, 3, 4, 1).flatten(1).t()  # (C_out, 3, 3, 3, C_in) -> (27 * C_in, C_out)
+
+
 class FrustumOccupancyNet(nn.Module):
-    """3-D convs on the frustum grid: ``num_layers`` x [Conv3d 3x3x3 + BN + ReLU], Conv3d 1x1x1 -> 1, sigmoid, each
-    block's output and the occupancy masked to the occupied cells dilated by ``mask_radius`` (:func:`occupied_mask`;
-    None: dense, no mask).
+    """3-D convs on the frustum grid: ``num_layers`` x [Conv3d 3x3x3 + BN + ReLU], Conv3d 1x1x1 -> 1, sigmoid. With
+    ``mask_radius`` r, only the occupied cells dilated by r (:func:`occupied_mask`) are active, as in a sparse conv
+    net: each block runs there alone (:func:`sparse_conv3d`, the other cells entering as zeros; BatchNorm statistics
+    over the active cells), and the occupancy is zero elsewhere. None: dense convs over the whole frustum, no mask.
 
     (B', C_in, D, h, w) -> (B', D, h, w) occupancy in [0, 1) (exactly 0 outside the mask).
 
@@ -155,11 +195,21 @@ class FrustumOccupancyNet(nn.Module):
     def forward(self, cells: torch.Tensor) -> torch.Tensor:
         if self.mask_radius is None:
             return self.out(self.convs(cells)).sigmoid()[:, 0]  # (B', 1, D, h, w) -> (B', D, h, w)
-        mask = occupied_mask(cells, self.mask_radius)  # (B', 1, D, h, w)
-        x = cells
+        keep = occupied_mask(cells, self.mask_radius)[:, 0] > 0  # (B', D, h, w)
+        active = keep.nonzero()  # (M, 4) (b, d, y, x)
+        neighbours = neighbour_index(active, tuple(keep.shape))  # (M, 27)
+        x = cells.permute(0, 2, 3, 4, 1)[keep]  # (B', C_in, D, h, w) -> (M, C_in)
         for i in range(0, len(self.convs), 3):
-            x = self.convs[i + 2](self.convs[i + 1](self.convs[i](x))) * mask  # block, then back to the kept cells
-        return (self.out(x).sigmoid() * mask)[:, 0]  # (B', 1, D, h, w) -> (B', D, h, w)
+            conv, bn, relu = self.convs[i], self.convs[i + 1], self.convs[i + 2]
+            x = sparse_conv3d(x, neighbours, conv.weight)  # (M, C)
+            if bn.training and x.shape[0] < 2:  # BN statistics of 0 or 1 cells: each normalises to the BN bias
+                x = F.relu(bn.bias.expand_as(x))
+            else:  # BN over the M active cells: (M, C) -> (1, C, M, 1, 1) -> (M, C)
+                x = relu(bn(x.t()[None, :, :, None, None])[0, :, :, 0, 0].t())
+        logit = x @ self.out.weight.flatten(1).t() + self.out.bias  # the 1x1x1 conv: (M, C) -> (M, 1)
+        occ = cells.new_zeros(keep.shape)
+        occ[keep] = logit[:, 0].sigmoid().to(occ.dtype)  # zero outside the active cells
+        return occ
 
 
 @VIEW_TRANSFORMS.register("crn_occupancy")

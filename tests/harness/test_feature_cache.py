@@ -249,6 +249,9 @@ def _train_losses(tmp_path, ckpt, cache):
     while len(rec.losses) < 4:  # a few frames: 2 steps per epoch
         tr.train_epoch(epoch)
         tr.state.step_in_epoch, epoch = 0, epoch + 1
+    # with the cache, validation decodes no image either; the frames visualise draws still come with theirs
+    assert (next(iter(tr.val_loader())).images is None) == (cache != "null")
+    assert tr.val_set[0].image is not None
     return rec.losses[:4], tr.validate()[0]
 
 

@@ -10,7 +10,15 @@ import pytest
 
 from lxl.harness.sweep_file import load_sweep
 from lxl.report.cli import main as _report_main
-from lxl.report.learning import NO_CURVE, collect_curves, last_change, steps_per_epoch
+from lxl.report.learning import (
+    NO_CURVE,
+    Curve,
+    collect_curves,
+    final_step,
+    last_change,
+    render_learning,
+    steps_per_epoch,
+)
 from lxl.report.runs import preset_signatures
 from lxl.report.tables import RunRecord
 from lxl.track.mlflow import Tracker
@@ -190,3 +198,21 @@ def test_steps_per_epoch_only_when_every_epoch_was_whole(tmp_path):
     (tmp_path / "final_metrics.json").write_text(json.dumps({"steps": 61, "epochs": 3}))
     assert steps_per_epoch(RunRecord("r", "x", 0, {}, tags=tags)) is None
     assert steps_per_epoch(RunRecord("r", "x", 0, {})) is None  # no run_dir tag
+
+
+def test_a_run_stopped_inside_its_last_epoch_is_placed_at_its_last_step(tmp_path):
+    """The trainer writes steps_per_epoch: a run stopped by trainer.max_steps at step 50 of 3 epochs of 20 steps
+    tells its epoch length all the same, and its last validation sits at step 50, not 60."""
+    (tmp_path / "final_metrics.json").write_text(json.dumps({"steps": 50, "epochs": 3, "steps_per_epoch": 20}))
+    rec = RunRecord("r", "lxl_r", 0, {}, params={"trainer.max_steps": "50"}, tags={"run_dir": str(tmp_path)})
+    assert steps_per_epoch(rec) == 20 and final_step(rec) == 50
+    history = {("r", "val/entire_area/mAP_3d"): [(1, 2.0, 1), (2, 4.0, 2), (3, 5.0, 3)]}
+    (c,) = collect_curves([rec], "vod", lambda run, key: history.get((run, key), []))
+    assert c.steps == (20, 40, 50) and c.partial_last_epoch
+    whole = Curve("lxl_r", 1, "q", c.metric, (1, 2, 3), (1.0, 2.0, 3.0), 20, 60)
+    assert whole.steps == (20, 40, 60) and not whole.partial_last_epoch
+    lines, _ = render_learning([c, whole], ("lxl_r",), 2, "vod", None)
+    text = "\n".join(lines)
+    assert "1 of these runs stopped inside their last epoch" in text and "epoch 3 ends at step 50 instead of 60" in text
+    lines, _ = render_learning([whole], ("lxl_r",), 1, "vod", None)
+    assert "stopped inside" not in "\n".join(lines)

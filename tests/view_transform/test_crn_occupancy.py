@@ -1,7 +1,8 @@
 """Oracles for ``crn_occupancy``: a hand-placed point's frustum cell, the voxelisation against a naive loop, an
 occupancy of ones against ``lxl_occupancy``, gradients into the 3-D convs, the contract and one training step; the
 sparse-conv mask (zero outside the dilated occupied cells, against a naive loop; no spreading between the blocks;
-fast == literal with it)."""
+fast == literal with it); the sparse convs against dense ``conv3d`` with BatchNorm statistics over the active cells
+written out."""
 
 import math
 
@@ -11,7 +12,14 @@ import torch
 from lxl.api import build_model, compose
 from lxl.testing import check_view_transform, hand_rig, make_batch, make_view_transform_input, plugin_from_yaml
 from lxl.view_transform import VIEW_TRANSFORMS, ViewTransformInput
-from lxl.view_transform.crn_occupancy import CRNOccupancy, FrustumOccupancyNet, occupied_mask, voxelize_frustum
+from lxl.view_transform.crn_occupancy import (
+    CRNOccupancy,
+    FrustumOccupancyNet,
+    neighbour_index,
+    occupied_mask,
+    sparse_conv3d,
+    voxelize_frustum,
+)
 from lxl.view_transform.lift import project_voxels
 
 # The hand calibration (lxl.testing.HandRig): camera 1 m above the radar looking along +x
@@ -257,3 +265,61 @@ def test_a_bad_mask_radius_is_named(bad):
     with pytest.raises(ValueError, match=r"view_transform.occ_mask_radius .*expected an integer >= 0 .* or null"):
         plugin_from_yaml("crn_occupancy", GRID, 6, (8, 16), out_channels=8, point_features=FEATURES,
                          occ_mask_radius=bad)
+
+
+def test_sparse_conv3d_equals_a_dense_conv3d_of_the_zero_filled_grid_values_and_gradients():
+    g = torch.Generator().manual_seed(5)
+    keep = torch.rand(2, 5, 4, 6, generator=g) < 0.3  # (B, D, h, w) active cells, borders included
+    active = keep.nonzero()
+    feats = torch.randn(active.shape[0], 3, generator=g, dtype=torch.float64, requires_grad=True)
+    weight = torch.randn(4, 3, 3, 3, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    got = sparse_conv3d(feats, neighbour_index(active, tuple(keep.shape)), weight)
+    grid = torch.zeros(2, 5, 4, 6, 3, dtype=torch.float64).index_put((*active.t(),), feats)  # zero elsewhere
+    dense = torch.nn.functional.conv3d(grid.permute(0, 4, 1, 2, 3), weight, padding=1)  # (B, C_out, D, h, w)
+    want = dense.permute(0, 2, 3, 4, 1)[keep]
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+    up = torch.randn_like(got)
+    g_got = torch.autograd.grad(got, (feats, weight), up)
+    g_want = torch.autograd.grad(want, (feats, weight), up)
+    for a, b in zip(g_got, g_want, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("radius", [0, 1])
+def test_the_occupancy_net_equals_dense_convs_with_batchnorm_over_the_active_cells(radius):
+    """The literal formula, layer by layer: dense ``conv3d`` of the grid (zero outside the kept cells), BatchNorm
+    with the mean and biased variance of the kept cells only (running statistics updated with their unbiased
+    variance), ReLU, back to zero outside; then the 1x1x1 conv and the sigmoid, zero outside."""
+    cells = _random_cells()
+    torch.manual_seed(0)
+    net = FrustumOccupancyNet(4, 8, 3, 0.01, mask_radius=radius).double().train()
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    got = net(cells)
+    keep = _dilated_by_hand(cells, radius)  # (B, D, h, w)
+    x = cells * keep[:, None]
+    for i in range(0, 9, 3):
+        conv, bn = net.convs[i], net.convs[i + 1]
+        y = torch.nn.functional.conv3d(x, conv.weight, padding=1)
+        kept = y.permute(0, 2, 3, 4, 1)[keep]  # (M, C)
+        mean, var = kept.mean(0), kept.var(0, unbiased=False)
+        y = (y - mean[:, None, None, None]) / torch.sqrt(var[:, None, None, None] + bn.eps)
+        y = y * bn.weight[:, None, None, None] + bn.bias[:, None, None, None]
+        x = torch.relu(y) * keep[:, None]
+        m = bn.momentum
+        torch.testing.assert_close(bn.running_mean, (1 - m) * before[f"convs.{i + 1}.running_mean"] + m * mean)
+        torch.testing.assert_close(bn.running_var, (1 - m) * before[f"convs.{i + 1}.running_var"]
+                                   + m * kept.var(0, unbiased=True))
+    want = torch.sigmoid(torch.nn.functional.conv3d(x, net.out.weight, net.out.bias))[:, 0] * keep
+    torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)
+    assert float(got.detach()[~keep].abs().max()) == 0
+
+
+@pytest.mark.parametrize("occupied", [0, 1])
+def test_training_on_frames_with_no_or_one_occupied_cell_is_finite(occupied):
+    cells = torch.zeros(1, 4, 5, 5, 5, dtype=torch.float64)
+    if occupied:
+        cells[0, :, 2, 2, 2] = torch.tensor([1.0, 0.5, 0.3, -0.2], dtype=torch.float64)
+    net = FrustumOccupancyNet(4, 8, 2, 0.01, mask_radius=0).double().train()
+    occ = net(cells)
+    assert occ.shape == (1, 5, 5, 5) and bool(torch.isfinite(occ).all())
+    assert int((occ > 0).sum()) == occupied
