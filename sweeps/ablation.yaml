@@ -12,9 +12,9 @@ presets:
     experiment: small         # model sizes and the CPU schedule (conf/schedule/cpu.yaml)
     overrides:
       - trainer.checkpoint_every=50
-      # the 30-minute budget's cut (docs/main_job.md §4): training stops after 340 of the schedule's 450 steps,
-      # 40 steps into the third epoch (after the lr decay)
-      - trainer.max_steps=340
+      # the 30-minute budget's cut (docs/main_job.md §4): training stops after 390 of the schedule's 450 steps,
+      # 90 steps into the third epoch (after the lr decay)
+      - trainer.max_steps=390
   smoke:                      # tests
     experiment: smoke
     overrides:
