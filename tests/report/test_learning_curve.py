@@ -52,7 +52,10 @@ def _fake_run(tracker, vt, seed, val, final=15.0, preset="small", run_dir=None, 
     trainer logs them (``val/<region>/<metric>`` at ``step=epoch``, with the ROI's next to it); ``final_file``: its
     ``final_metrics.json`` in ``run_dir``."""
     tracker.start(f"{vt}-{seed}", tags=_tags(preset, run_dir=run_dir))
-    tracker.log_params({"view_transform": vt, "seed": seed, "trainer.max_steps": "None", **VOD_DATA})
+    # the values the sweep file's preset of this experiment overrides (small: trainer.max_steps among them)
+    values = next(v for e, v in preset_signatures(load_sweep(SWEEP)).values() if e == preset)
+    tracker.log_params({"view_transform": vt, "seed": seed, "trainer.max_steps": "None", **VOD_DATA,
+                        **{k: str(v) for k, v in values.items()}})
     for epoch, v in val.items():
         tracker.log_metrics({"val/entire_area/mAP_3d": v, "val/entire_area/Car_3d": v + 1.0,
                              "val/roi/mAP_3d": 99.0}, step=epoch)
