@@ -4,23 +4,23 @@
 #
 # Cells run (rows):
 #   depth-based sampling x {none, LXL occupancy, depth supervision}: the paper's depth_sampling, lxl_occupancy and
-#       depth_supervised rows (the sampling family names each cell itself);
+#       depth_supervised rows (lxl_occupancy and depth_supervised are the presets of depth_sampling x occupancy /
+#       depth_supervision: the same model);
 #   lss_splat, radar_depth_lss x {none, occupancy, depth_supervision};
 #   oft, deformable_attention x {none, occupancy}; deformable_attention with radar-initialised queries;
 #   LXL-R (radar only) as the floor.
 # Cells skipped, and why:
 #   oft / deformable_attention x depth_supervision: neither has a depth distribution to supervise;
-#   plain sampling x any assistance, crn_occupancy, oracle_depth: in sweeps/ablation.yaml (the paper's own cells and
-#       the sanity ceiling); CRN's frustum occupancy as an assistance of the other lifts: it is defined on the
-#       sampling family's frustum (a per-camera occupancy resampled at voxel centres), not on a voxel volume.
+#   plain sampling x none: in sweeps/ablation.yaml (the paper's row), as crn_occupancy and oracle_depth (the sanity
+#       ceiling); plain sampling x occupancy (view_transform=sampling assist=occupancy, cat(F, F * O)): not run, to
+#       keep the grid within the CPU budget; LXL's own cell is the depth-based one above; plain sampling x depth
+#       supervision: plain sampling has no depth distribution; CRN's frustum occupancy as an assistance of the other
+#       lifts: it is defined on the sampling family's frustum (a per-camera occupancy resampled at voxel centres),
+#       not on a voxel volume.
 #
-# Reference values: what other detectors report on the VoD validation set with these lifts (mAP over Car, Pedestrian,
-# Cyclist; entire annotated area / region of interest). They are *another detector's* results, with its own
-# backbone, radar branch, schedule and data, never ours, and not comparable with a synthetic run; lxl-report does not
-# read them.
-#   deformable_attention: SGDet3D 59.75 / 77.42; RPGFusion 69.31 / 86.20 (also ZFusion, Doracamom)
-#   oft: RCFusion 49.65 / 69.23
-#   radar_depth_lss: the lift of RCBEVDet, RaCFormer and LXLv2 (see their papers for VoD numbers)
+# Reference values: other_detectors (at the end) lists what other detectors report on the VoD validation set with
+# these lifts; lxl-report prints them in a table of their own, headed as another detector's result, never as ours.
+# radar_depth_lss is the lift of RCBEVDet, RaCFormer and LXLv2; no VoD number of theirs is recorded here.
 name: lifts
 title: Image lifting families after LXL x radar assistance
 dataset_note: the dataset the preset uses (synthetic VoD layout by default); no paper reports this grid
@@ -56,7 +56,9 @@ extra_rows:
 seeds: [0, 1]
 table:
   row_key: view_transform
-  references: [depth_sampling, lss_splat]   # the paired differences: against the unassisted sampling and splatting
+  # the paired differences: against the unassisted sampling and splatting, each new lift alone (what its assistances
+  # add) and the radar-only floor
+  references: [depth_sampling, lss_splat, radar_depth_lss, oft, deformable_attention, lxl_r]
   row_header: [Image Feature Lifting Method, Radar Assistance]
   regions:
     entire_area: AP in the Entire Annotated Area (%)
@@ -109,3 +111,13 @@ table:
     - key: lxl_r
       labels: ["None (LXL-R: radar only)", None]
       paper: null
+# Other detectors' published results with these lifts (VoD validation set, 3-D mAP over Car, Pedestrian, Cyclist;
+# entire annotated area / region of interest). Another detector's numbers, with its own backbone, radar branch,
+# schedule and the real data: not ours, not comparable with a synthetic run.
+other_detectors:
+  - {detector: SGDet3D, row: deformable_attention, dataset: VoD val, metric: 3D mAP, entire_area: 59.75, roi: 77.42,
+     note: "BEVFormer-style spatial cross-attention (ZFusion and Doracamom use it too)"}
+  - {detector: RPGFusion, row: deformable_attention.radar_queries, dataset: VoD val, metric: 3D mAP,
+     entire_area: 69.31, roi: 86.20, note: "spatial cross-attention with radar-prior BEV queries"}
+  - {detector: RCFusion, row: oft, dataset: VoD val, metric: 3D mAP, entire_area: 49.65, roi: 69.23,
+     note: "orthographic feature transform"}

@@ -4,14 +4,17 @@
 
 The model and data settings come from the config stored in the checkpoint. The graph is traced on one frame of the
 checkpoint's dataset (``--frame``, default the split's first): its image size becomes the graph's; the calibration
-is an input (:mod:`lxl.deploy.onnx` says where the graph starts and ends). After writing, the frame is run through
-onnxruntime and torch and the command prints the largest relative difference of the head maps and whether the
-detections agree; it fails (exit 1) beyond ``--tolerance``. An existing ``--out`` is never overwritten.
+is an input (:mod:`lxl.deploy.onnx` says where the graph starts and ends). The graph is written under a temporary name
+beside ``--out``; the frame is run through onnxruntime and torch, and the command prints the largest relative
+difference of the head maps and whether the detections agree. Only a graph within ``--tolerance`` with the same
+detections is moved to ``--out``; otherwise it is deleted and the command fails (exit 1). An existing ``--out`` is
+never overwritten.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -83,28 +86,47 @@ def main(argv: list[str] | None = None) -> int:
 
         model, cfg, stats = load(args.checkpoint, args.dataset_root)
         batch = example_batch(cfg, args.split, args.frame, stats)
-        try:  # the config and statistics make the file self-contained (lxl-predict runs it with nothing else)
-            spec = export(model, batch, out, metadata={"checkpoint": str(Path(args.checkpoint).resolve()),
-                                                       "view_transform": str(cfg.view_transform.name),
-                                                       "model": str(cfg.model.name),
-                                                       CONFIG_KEY: OmegaConf.to_yaml(cfg),
-                                                       STATS_KEY: json.dumps(stats)})
-        except ExportError as e:
-            raise ConfigError("checkpoint", "a model lxl-export writes", str(e)) from None
     except (ConfigError, DataFormatError) as e:
         print(f"lxl-export: error: {e}", file=sys.stderr, flush=True)
         return 2
-    det = OnnxDetector(out, model)
-    got, ref = det.task_outputs(batch), torch_task_outputs(model, batch)
-    err = max_relative_error([getattr(o, f) for o in got for f in TASK_FIELDS],
-                             [getattr(o, f) for o in ref for f in TASK_FIELDS])
-    a, b = det.model.head.predict(got)[0], model.head.predict(ref)[0]
-    same = same_detections(a, b)["same_detections"]  # matched per label: equal scores may leave NMS in any order
-    print(f"lxl-export: wrote {out} ({out.stat().st_size / 1e6:.1f} MB; inputs {', '.join(spec.inputs)}; "
-          f"image {spec.image_shape}); frame {batch.frame_ids[0]}: max relative difference onnxruntime vs torch "
-          f"{err:.2e}, detections {len(a.scores)} vs {len(b.scores)} ({'same' if same else 'DIFFERENT'})",
-          flush=True)
-    return 0 if err <= args.tolerance and same else 1
+    # The graph is written under a temporary name beside --out and checked there; only a file that passes the
+    # parity check is moved to --out (never over an existing file), so a failed export leaves nothing behind.
+    unchecked = out.with_name(f".{out.name}.unchecked-{os.getpid()}")
+    try:
+        try:  # the config and statistics make the file self-contained (lxl-predict runs it with nothing else)
+            spec = export(model, batch, unchecked, metadata={"checkpoint": str(Path(args.checkpoint).resolve()),
+                                                             "view_transform": str(cfg.view_transform.name),
+                                                             "model": str(cfg.model.name),
+                                                             CONFIG_KEY: OmegaConf.to_yaml(cfg),
+                                                             STATS_KEY: json.dumps(stats)})
+        except ExportError as e:
+            print(f"lxl-export: error: {ConfigError('checkpoint', 'a model lxl-export writes', str(e))}",
+                  file=sys.stderr, flush=True)
+            return 2
+        det = OnnxDetector(unchecked, model)
+        got, ref = det.task_outputs(batch), torch_task_outputs(model, batch)
+        err = max_relative_error([getattr(o, f) for o in got for f in TASK_FIELDS],
+                                 [getattr(o, f) for o in ref for f in TASK_FIELDS])
+        a, b = det.model.head.predict(got)[0], model.head.predict(ref)[0]
+        same = same_detections(a, b)["same_detections"]  # matched per label: equal scores may leave NMS in any order
+        check = (f"frame {batch.frame_ids[0]}: max relative difference onnxruntime vs torch {err:.2e} (tolerance "
+                 f"{args.tolerance:.0e}), detections {len(a.scores)} vs {len(b.scores)} "
+                 f"({'same' if same else 'DIFFERENT'})")
+        if not (err <= args.tolerance and same):
+            print(f"lxl-export: error: the exported graph does not match torch, nothing written to {out}: {check}",
+                  file=sys.stderr, flush=True)
+            return 1
+        try:
+            os.link(unchecked, out)  # fails if --out appeared meanwhile: never overwrite
+        except FileExistsError:
+            print(f"lxl-export: error: --out: {out} appeared while exporting; nothing overwritten", file=sys.stderr,
+                  flush=True)
+            return 2
+        print(f"lxl-export: wrote {out} ({out.stat().st_size / 1e6:.1f} MB; inputs {', '.join(spec.inputs)}; "
+              f"image {spec.image_shape}); {check}", flush=True)
+        return 0
+    finally:
+        unchecked.unlink(missing_ok=True)
 
 
 if __name__ == "__main__":

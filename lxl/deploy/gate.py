@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -167,8 +168,16 @@ def choose_thresholds(gt: Mapping, lxl: Mapping, lxl_r: Mapping, factors: Mappin
 def write_gate_file(path: Path, lxl: Path, lxl_r: Path, choice: Choice, chosen_on: dict) -> Path:
     from lxl.io import write_json_atomic
 
-    return write_json_atomic(path, {"kind": GATE_KIND, "lxl": str(Path(lxl).resolve()),
-                                    "lxl_r": str(Path(lxl_r).resolve()),
+    # the checkpoints' paths relative to the gate file's folder, so a moved or copied results tree keeps working
+    # (an absolute path where no relative one exists, e.g. another drive)
+    def rel(p: Path) -> str:
+        p, base = Path(p).resolve(), Path(path).resolve().parent
+        try:
+            return os.path.relpath(p, base)
+        except ValueError:
+            return str(p)
+
+    return write_json_atomic(path, {"kind": GATE_KIND, "lxl": rel(lxl), "lxl_r": rel(lxl_r),
                                     "thresholds": choice.thresholds.as_dict(), "train_score": choice.score,
                                     "train_switched": choice.switched, "chosen_on": chosen_on})
 
@@ -216,4 +225,6 @@ def read_gate_file(path: Path) -> dict:
         raise ConfigError("checkpoint", "a gate file written by lxl-gate (JSON)", f"{path}: {e}") from None
     if not isinstance(d, dict) or d.get("kind") != GATE_KIND or not {"lxl", "lxl_r", "thresholds"} <= set(d):
         raise ConfigError("checkpoint", "a gate file written by lxl-gate (kind, lxl, lxl_r, thresholds)", str(path))
+    for k in ("lxl", "lxl_r"):  # relative paths are relative to the gate file's folder
+        d[k] = str((Path(path).resolve().parent / d[k]).resolve())
     return d

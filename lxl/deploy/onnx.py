@@ -62,6 +62,9 @@ OPSET = 20
 #: plugins whose radar-point input is used only by a training loss (in eval mode without the points they compute
 #: no loss, which is how the graph runs them)
 LOSS_ONLY_POINTS = frozenset({"depth_supervised"})
+#: (plugin, assist) cells whose radar-point input is likewise a training loss only (depth_sampling x
+#: depth_supervision is the depth_supervised preset)
+LOSS_ONLY_ASSISTS = frozenset({("depth_sampling", DEPTH_SUPERVISION)})
 
 
 class ExportError(ValueError):
@@ -75,9 +78,11 @@ def check_exportable(model: Detector) -> None:
     vt = model.camera.view_transform
     name = vt.name or type(vt).__name__
     needs = set(vt.needs)
-    if name in LOSS_ONLY_POINTS:
+    assist = getattr(vt, "assist", None)
+    loss_only = name in LOSS_ONLY_POINTS or (name, assist) in LOSS_ONLY_ASSISTS
+    if loss_only:
         needs.discard(RADAR_POINTS)
-    if getattr(vt, "assist", None) == DEPTH_SUPERVISION:
+    if assist == DEPTH_SUPERVISION and not loss_only:
         raise ExportError(f"view_transform.assist=depth_supervision ({name}): the lift reads the radar points; "
                           f"exportable: LXL-R and {', '.join(EXPORTABLE)} without it")
     blocked = sorted(needs & {RADAR_POINTS, RADAR_BEV, TRUE_DEPTH})

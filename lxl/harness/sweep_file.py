@@ -46,7 +46,35 @@ def load_sweep(path: str | Path) -> DictConfig:
     if not spec.axes:
         raise SweepFileError(f"{path}: axes: expected at least one axis (e.g. view_transform: [...])")
     table_rows(spec, path)  # the rows are well-formed
+    check_other_detectors(spec, path)
     return spec
+
+
+OTHER_DETECTOR_FIELDS = ("detector", "row", "dataset", "metric", "entire_area", "roi")
+
+
+def check_other_detectors(spec: DictConfig, path: Path) -> None:
+    """``other_detectors``: a list of other detectors' published numbers for a lift of the table (``detector``,
+    ``row`` (a key of ``table.rows``), ``dataset``, ``metric``, ``entire_area``, ``roi``, optional ``note``)."""
+    refs = spec.get("other_detectors")
+    if refs is None:
+        return
+    if not OmegaConf.is_list(refs):
+        raise SweepFileError(f"{path}: other_detectors: expected a list of {{{', '.join(OTHER_DETECTOR_FIELDS)}}}")
+    keys = {str(row.key) for row in spec.table.rows}
+    for i, d in enumerate(refs):
+        where = f"{path}: other_detectors[{i}]"
+        if not OmegaConf.is_dict(d):
+            raise SweepFileError(f"{where}: expected a mapping with {', '.join(OTHER_DETECTOR_FIELDS)}")
+        for f in OTHER_DETECTOR_FIELDS:
+            if d.get(f) is None:
+                raise SweepFileError(f"{where}.{f}: expected a value")
+        if str(d.row) not in keys:
+            raise SweepFileError(f"{where}.row: expected a key of table.rows ({', '.join(sorted(keys))}); "
+                                 f"got {d.row!r}")
+        for f in ("entire_area", "roi"):
+            if isinstance(d[f], bool) or not isinstance(d[f], (int, float)):
+                raise SweepFileError(f"{where}.{f}: expected a number (AP in percent); got {d[f]!r}")
 
 
 def table_rows(spec: DictConfig, path: str | Path = "the sweep file") -> dict[str, list[str]]:

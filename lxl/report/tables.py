@@ -93,19 +93,26 @@ def _paper(v) -> str:
     return "—" if v is None else f"{float(v):.2f}"
 
 
+def has_paper(spec: DictConfig) -> bool:
+    """Whether any row of the sweep file's table carries the LXL paper's numbers."""
+    return any(bool(row.get("paper")) for row in spec.table.rows)
+
+
 def render_main_tables(spec: DictConfig, records: list[RunRecord], book: Book) -> list[str]:
     """One markdown table per region: label columns, the row's number of seeds, then per metric ours / paper /
-    difference."""
+    difference (ours alone when no row has the paper's numbers: a table that is not the paper's)."""
     t = spec.table
     lines: list[str] = []
     names = list(t.get("metric_names", t.metrics))
+    paper_cols = has_paper(spec)
+    per_metric = 3 if paper_cols else 1
     for region, title in t.regions.items():
         lines += [f"### {title}", ""]
         header = list(t.row_header) + ["n"]
         for n in names:
-            header += [n, "paper", "Δ"]
+            header += [n, "paper", "Δ"] if paper_cols else [n]
         lines.append("| " + " | ".join(header) + " |")
-        lines.append("|" + "|".join(["---"] * len(t.row_header) + [":---:"] + [":---:", ":---:", ":---:"] * len(names))
+        lines.append("|" + "|".join(["---"] * len(t.row_header) + [":---:"] + [":---:"] * per_metric * len(names))
                      + "|")
         for row in t.rows:
             paper = (row.get("paper") or {}).get(region) if row.get("paper") else None
@@ -120,9 +127,40 @@ def render_main_tables(spec: DictConfig, records: list[RunRecord], book: Book) -
                     book.paper.setdefault(row.key, {})[key] = p
                 if delta is not None:
                     book.paper_delta.setdefault(row.key, {})[key] = round(delta, 2)
-                cells += [_fmt_cell(ours, row_n), _paper(p), "—" if delta is None else f"{delta:+.2f}"]
+                cells += [_fmt_cell(ours, row_n)]
+                if paper_cols:
+                    cells += [_paper(p), "—" if delta is None else f"{delta:+.2f}"]
             lines.append("| " + " | ".join(str(c) for c in cells) + " |")
         lines.append("")
+    return lines
+
+
+def other_detectors(spec: DictConfig) -> list[dict]:
+    """The sweep file's ``other_detectors``: what other detectors report for a lift of the table, as data."""
+    out = []
+    for d in spec.get("other_detectors") or []:
+        out.append({"detector": str(d.detector), "row": str(d.row), "dataset": str(d.dataset),
+                    "metric": str(d.metric), "entire_area": float(d.entire_area), "roi": float(d.roi),
+                    "note": str(d.get("note") or "")})
+    return out
+
+
+def render_other_detectors(spec: DictConfig) -> list[str]:
+    """The section of other detectors' published numbers: their results, not ours, and not comparable with them."""
+    refs = other_detectors(spec)
+    if not refs:
+        return []
+    labels = {row.key: " / ".join(map(str, row.labels)) for row in spec.table.rows}
+    lines = ["### Other detectors' published results (not ours)", "",
+             "What detectors built on these lifts report in their papers, from the sweep file's `other_detectors`. "
+             "They are **another detector's results**: its own backbone, radar branch, schedule and the real dataset. "
+             "They are not produced by this harness and are not comparable with the rows above.", "",
+             "| detector | lift of this table | dataset | metric | entire area | RoI | note |",
+             "|---|---|---|---|---:|---:|---|"]
+    for d in refs:
+        lines.append(f"| {d['detector']} | {labels.get(d['row'], d['row'])} | {d['dataset']} | {d['metric']} | "
+                     f"{d['entire_area']:.2f} | {d['roi']:.2f} | {d['note']} |")
+    lines.append("")
     return lines
 
 
@@ -240,8 +278,9 @@ def render_report(spec: DictConfig, records: list[RunRecord], provenance: dict, 
         f"of its {int(CONFIDENCE * 100)} % t-interval (Student t with n − 1 degrees of freedom; `n` = seeds of the "
         "row, written in the cell where a metric has fewer); a single seed shows the value alone (n=1: no interval).",
         f"- **Metric**: official {provenance['protocol']} AP ({provenance['ap_formula']}), in percent; the headline "
-        f"number is `mAP_3d` in `{provenance['primary_region']}`; `paper` is the LXL paper's number for its real "
-        "dataset and full schedule, `Δ` = ours − paper.",
+        f"number is `mAP_3d` in `{provenance['primary_region']}`"
+        + ("; `paper` is the LXL paper's number for its real dataset and full schedule, `Δ` = ours − paper."
+           if has_paper(spec) else "; no row is the LXL paper's, so there is no paper column."),
         f"- **Predictions filtered before evaluation**: {provenance.get('prediction_filter', 'unknown')}.",
         f"- **Image encoder**: {provenance.get('image_encoder_text', 'not recorded')}.",
         f"- **Code**: git `{provenance['git_commit']}`.",
@@ -254,6 +293,7 @@ def render_report(spec: DictConfig, records: list[RunRecord], provenance: dict, 
     if missing:
         lines += [f"Rows without a finished run: {', '.join(f'`{m}`' for m in missing)}.", ""]
     lines += render_main_tables(spec, records, book)
+    lines += render_other_detectors(spec)
     lines += render_differences(spec, boot, why_not)
     if protocol is not None:
         learning, book.curve_changes = render_learning(book.curves, [str(row.key) for row in t.rows], len(records),
@@ -300,6 +340,7 @@ def report_json(spec: DictConfig, records: list[RunRecord], provenance: dict, bo
         "title": str(spec.get("title", spec.name)), "sweep": str(spec.name),
         "references": [str(r) for r in spec.table.get("references") or []],
         "rows": rows,
+        "other_detectors": other_detectors(spec),
         "differences": [d.as_dict() for d in boot.differences] if boot is not None else [],
         "bootstrap": bootstrap,
         "learning_curves": [c.as_dict() for c in book.curves],

@@ -14,8 +14,9 @@ The declared contract (what the builder, the benchmark and :func:`lxl.testing.ch
   the detector and the contract check read the instance's.
 * ``assists`` (class attribute): the radar assistances the plugin offers on the lift x assistance axis
   (:mod:`lxl.view_transform.assist`: ``none``, ``occupancy``, ``depth_supervision``), ``()`` for a plugin whose
-  assistance is part of its identity (the six paper rows). A plugin with ``assists`` takes an ``assist`` keyword
-  (validated by :meth:`ViewTransform.select_assist`), one without takes none; checked at registration.
+  assistance is part of its identity (the presets ``lxl_occupancy`` and ``depth_supervised``, ``crn_occupancy``,
+  ``oracle_depth``). A plugin with ``assists`` takes an ``assist`` keyword (validated by
+  :meth:`ViewTransform.select_assist`), one without takes none; checked at registration.
 * ``impls`` (class attribute): the names of the plugin's interchangeable implementations of the same numbers, the
   production one first (the one its YAML selects), the oracles after it (e.g. ``("fast", "literal")``); ``()`` for a
   plugin with one implementation. A plugin with ``impls`` takes an ``impl`` keyword (validated by
@@ -351,10 +352,11 @@ finds its modules itself. `needs` are the inputs it reads (the builder creates a
 occupancy net for `radar_occupancy`; the data pipeline loads the dataset's depth maps for `true_depth`, synthetic
 datasets only); `impls` its interchangeable implementations of the same numbers, the production one first, the
 oracles after it (`impl: ...` in the YAML); `assists` the radar assistances it offers on the lift x assistance
-axis (`assist=none|occupancy|depth_supervision`, `lxl/view_transform/assist.py`; "-" for the six paper rows, whose
-assistance is part of their identity). The contract (`needs`, `impls`, `assists`,
-`compress`, channels) is documented in `lxl/view_transform/base.py` and checked by
-`lxl.testing.check_view_transform`.
+axis (`assist=none|occupancy|depth_supervision`, `lxl/view_transform/assist.py`; "-" for a row whose assistance
+is its identity: the presets `lxl_occupancy` (= `depth_sampling` x `occupancy`) and `depth_supervised`
+(= `depth_sampling` x `depth_supervision`), `crn_occupancy` (its occupancy lives on the image frustum) and
+`oracle_depth`). The contract (`needs`, `impls`, `assists`, `compress`, channels) is documented in
+`lxl/view_transform/base.py` and checked by `lxl.testing.check_view_transform`.
 
 """
 

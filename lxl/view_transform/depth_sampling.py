@@ -12,10 +12,17 @@ branch ``"depth"``.
 
 Input -> output: per level features (B, N, C_I, h_l, w_l) and depth (B, N, D, h_l, w_l) -> (B, out_channels, Y, X).
 Differs from ``sampling`` by the depth weighting, and from ``lxl_occupancy`` by having no radar branch.
+
+The radar-assistance axis (``assist``, :mod:`lxl.view_transform.assist`): the two paper rows built on this lift are
+its assisted cells, so ``view_transform=depth_sampling assist=occupancy`` *is* ``lxl_occupancy`` (the branches
+``("depth", "occupancy")``: ``cat(F', (sum_l F_l) * O)``) and ``assist=depth_supervision`` *is* ``depth_supervised``
+(BEVDepth's radar depth loss on the depth net, ``vt/depth``): the same modules, parameters and numbers (tested).
+The paper names stay as presets of these cells.
 """
 
 from __future__ import annotations
 
+from lxl.view_transform.assist import DEPTH_SUPERVISION, NO_ASSIST, OCCUPANCY_ASSIST, depth_supervision_loss
 from lxl.view_transform.base import (
     DEPTH,
     IMAGE_FEATS,
@@ -26,7 +33,7 @@ from lxl.view_transform.base import (
     ViewTransformOutput,
 )
 from lxl.view_transform.fast_lift import SamplingLift
-from lxl.view_transform.lift import DEPTH_WEIGHTED
+from lxl.view_transform.lift import DEPTH_WEIGHTED, OCCUPANCY
 
 
 @VIEW_TRANSFORMS.register("depth_sampling")
@@ -39,20 +46,36 @@ class DepthSampling(ViewTransform):
         compress_kernel: kernel of its first conv (wiring: ``model.compress_kernel``; 3 as in LXL).
         impl: ``"fast"`` (cached look-up table + one ``embedding_bag``) or ``"literal"`` (``grid_sample``).
         cache_size: calibrations kept by the look-up-table cache.
+        assist: the radar assistance: ``"none"`` (the lift alone), ``"occupancy"`` (LXL's occupancy branch:
+            ``lxl_occupancy``) or ``"depth_supervision"`` (the radar depth loss: ``depth_supervised``).
+        depth_loss_weight: the depth loss's weight with ``assist: depth_supervision`` (unused otherwise).
     """
 
     needs = frozenset({IMAGE_FEATS, DEPTH})
     impls = ("fast", "literal")
+    assists = (NO_ASSIST, OCCUPANCY_ASSIST, DEPTH_SUPERVISION)
     summary = "sampling weighted by the trilinearly sampled depth probability"
     paper = "(extra row; Sec. III-D \"Depth-Based Sampling\")"
 
     def __init__(self, grid, in_channels: int, out_channels: int, strides, num_convs: int, impl: str,
-                 cache_size: int, compress_kernel: int = 3) -> None:
+                 cache_size: int, assist: str, depth_loss_weight: float, compress_kernel: int = 3) -> None:
         super().__init__(grid, in_channels, out_channels, strides)
-        self.lifter = SamplingLift(grid, (DEPTH_WEIGHTED,), self.select_impl(impl), cache_size)
+        self.use_assist(assist)
+        branches = (DEPTH_WEIGHTED, OCCUPANCY) if self.assist == OCCUPANCY_ASSIST else (DEPTH_WEIGHTED,)
+        self.lifter = SamplingLift(grid, branches, self.select_impl(impl), cache_size)
         self.impl = self.lifter.impl
-        self.compress = HeightCompression(in_channels, grid.nz, out_channels, num_convs, first_kernel=compress_kernel)
+        self.depth_loss_weight = float(depth_loss_weight)
+        self.compress = HeightCompression(len(branches) * in_channels, grid.nz, out_channels, num_convs,
+                                          first_kernel=compress_kernel)
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
-        res = self.lifter(inp)  # voxels (B, C, Z, Y, X)
-        return ViewTransformOutput(bev=self.compress(res.folded), voxels=res.voxels)
+        aux = {}
+        # the depth loss needs the radar points; inference without them (an exported graph) has none to compute
+        if self.assist == DEPTH_SUPERVISION and (self.training or inp.radar_points is not None):
+            aux["vt/depth"] = depth_supervision_loss(inp, inp.depth, self.strides, self.grid, self.depth_loss_weight)
+        occupancy = inp.radar_occupancy if self.assist == OCCUPANCY_ASSIST else None
+        if self.assist == OCCUPANCY_ASSIST and occupancy is None:
+            raise ValueError("depth_sampling assist=occupancy: ViewTransformInput.radar_occupancy is required (the "
+                             "detector's occupancy net provides it)")
+        res = self.lifter(inp, occupancy=occupancy)
+        return ViewTransformOutput(bev=self.compress(res.folded), aux_losses=aux, voxels=res.voxels)

@@ -7,16 +7,15 @@ import dataclasses
 import json
 import math
 
+import onnx  # noqa: F401  (the deploy extra the test command installs: a missing one fails, never skips)
+import onnxruntime  # noqa: F401
 import pytest
 import torch
 
-pytest.importorskip("onnxruntime")
-pytest.importorskip("onnx")
-
-from lxl.bench.cli import main  # noqa: E402
-from lxl.bench.onnx import bench_onnx, same_detections  # noqa: E402
-from lxl.bench.render import onnx_markdown, onnx_protocol  # noqa: E402
-from lxl.types import Detections  # noqa: E402
+from lxl.bench.cli import main
+from lxl.bench.onnx import bench_onnx, same_detections
+from lxl.bench.render import onnx_markdown, onnx_protocol
+from lxl.types import Detections
 
 VARIANTS = {"lxl": ["view_transform=lxl_occupancy"], "lxl_r": ["model=lxl_r"]}
 TIMINGS = ("torch_eager", "onnxruntime", "pillarisation")

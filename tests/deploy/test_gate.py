@@ -4,6 +4,7 @@ lxl-gate end to end at the smoke preset."""
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -174,8 +175,10 @@ def test_lxl_gate_end_to_end_and_its_gate_file_runs_in_lxl_predict(tmp_path, smo
         assert not (tmp_path / "never").exists()
     # the gate file is a model lxl-predict runs: a gate that fires on every frame gives LXL-R's files
     gate = json.loads((gate_out / "s0" / "gate.json").read_text())
+    # the checkpoints are named relative to the gate file's folder: a results tree moved as a whole keeps working
+    assert not Path(gate["lxl"]).is_absolute() and not Path(gate["lxl_r"]).is_absolute()
     gate["thresholds"] = {"luminance_low": 2.0, "luminance_high": None, "saturated_high": None}
-    always = tmp_path / "always.json"
+    always = gate_out / "s0" / "always.json"
     always.write_text(json.dumps(gate))
     from lxl.deploy.load import load_deployed
     from lxl.deploy.predict import PRED_DIR, predict_folder
@@ -191,11 +194,15 @@ def test_lxl_gate_end_to_end_and_its_gate_file_runs_in_lxl_predict(tmp_path, smo
     from lxl.data.kitti import parse_label_file
 
     n = 0
+    def ordered(labels):  # detections whose scores tie to the printed digit may come in either order
+        key = np.lexsort(np.round(labels.location, 1).T[::-1])
+        return [labels.names[i] for i in key], labels.location[key], labels.score[key]
+
     for f in s.predicted:  # batch 1 here, batch 2 in lxl-gate: equal up to the last printed digit
-        x = parse_label_file(tmp_path / "pred" / PRED_DIR / f"{f}.txt")
-        y = parse_label_file(gate_out / "s0" / "predictions_lxl_r" / f"{f}.txt")
-        assert x.names == y.names
-        np.testing.assert_allclose(x.location, y.location, atol=1e-3)
-        np.testing.assert_allclose(x.score, y.score, atol=1e-4)
-        n += len(x.names)
+        xn, xl, xs = ordered(parse_label_file(tmp_path / "pred" / PRED_DIR / f"{f}.txt"))
+        yn, yl, ys = ordered(parse_label_file(gate_out / "s0" / "predictions_lxl_r" / f"{f}.txt"))
+        assert xn == yn
+        np.testing.assert_allclose(xl, yl, atol=1e-3)
+        np.testing.assert_allclose(xs, ys, atol=1e-4)
+        n += len(xn)
     assert n > 0

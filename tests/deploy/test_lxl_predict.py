@@ -139,7 +139,6 @@ def test_pictures_and_a_changed_checkpoint_or_setting_is_not_resumed(trained, tm
 
 
 def test_an_onnx_file_of_another_image_size_is_refused_before_anything_is_written(trained, tmp_path):
-    pytest.importorskip("onnxruntime")
     from lxl.deploy.cli import main as export_main
 
     path, cfg, _, _ = trained
@@ -170,7 +169,6 @@ def test_bad_frames_are_named_skipped_and_listed(trained, tmp_path, capsys):
 
 
 def test_an_onnx_file_predicts_as_its_checkpoint_with_nothing_else(trained, tmp_path):
-    pytest.importorskip("onnxruntime")
     from lxl.deploy.cli import main as export_main
 
     path, cfg, _, _ = trained
@@ -235,3 +233,56 @@ def test_the_picture_draws_kept_detections_in_their_class_colour():
     legend = pic[-26:]
     assert np.all(legend == np.array(CLASS_BGR["Pedestrian"], np.uint8), axis=-1).any()
     assert pic.shape[1] > 968  # image view (968 wide) beside the BEV
+
+
+def _checkpoint_on(tmp_path, overrides):
+    """An lxl-train-format checkpoint of a smoke model configured for a real dataset (unit feature statistics)."""
+    cfg = compose(["experiment=smoke", "image.checkpoint=null", "image.norm_eval=false", "head.score_threshold=0.0",
+                   *overrides])
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    stats = {"mean": {f: 0.0 for f in cfg.dataset.features}, "std": {f: 1.0 for f in cfg.dataset.features}}
+    path = tmp_path / "best.pt"
+    torch.save({"model": model.state_dict(), "config": OmegaConf.to_yaml(OmegaConf.create(resolved_container(cfg))),
+                STATS_KEY: json.dumps(stats)}, path)
+    return path
+
+
+def _unlabelled_copy(root, tmp_path, drop):
+    rec = tmp_path / "rec"
+    shutil.copytree(root, rec)
+    for rel in drop:
+        shutil.rmtree(rec / rel)
+    return rec
+
+
+def test_the_real_vod_sample_without_labels_or_splits(real_vod, tmp_path, capsys):
+    """Three real View-of-Delft frames (the devkit example, single-scan ``radar`` folder, real 1936 x 1216 images):
+    LXL predicts every frame, writes a KITTI file per frame and draws them."""
+    path = _checkpoint_on(tmp_path, ["dataset=vod", f"dataset.root={real_vod}", "dataset.radar=radar",
+                                     "view_transform=sampling"])
+    rec = _unlabelled_copy(real_vod, tmp_path, ["lidar/ImageSets", "lidar/training/label_2",
+                                                "radar/training/label_2"])
+    ids = sorted(p.stem for p in (rec / "radar" / "training" / "velodyne").glob("*.bin"))
+    rc = predict_main([f"checkpoint={path}", f"input={rec}", f"output={tmp_path / 'out'}", "progress=false",
+                       "vis=true"])
+    out = capsys.readouterr().out
+    assert rc == 0 and f"{len(ids)} frames predicted" in out and "frames/s" in out
+    files = sorted((tmp_path / "out" / PRED_DIR).glob("*.txt"))
+    assert [p.stem for p in files] == ids and len(ids) == 3
+    lines = [x for p in files for x in p.read_text().splitlines()]
+    assert lines and all(len(x.split()) == 16 and x.split()[0] in ("Car", "Pedestrian", "Cyclist") for x in lines)
+    assert sorted(p.stem for p in (tmp_path / "out" / "vis").glob("*.png")) == ids
+
+
+def test_the_real_tj4d_sample_without_labels(real_tj4d, tmp_path, capsys):
+    """41 real TJ4DRadSet frames (no images: the radar-only LXL-R), labels removed."""
+    path = _checkpoint_on(tmp_path, ["dataset=tj4d", f"dataset.root={real_tj4d}", "model=lxl_r"])
+    rec = _unlabelled_copy(real_tj4d, tmp_path, ["training/label_2"])
+    ids = sorted(p.stem for p in (rec / "training" / "velodyne").glob("*.bin"))
+    rc = predict_main([f"checkpoint={path}", f"input={rec}", f"output={tmp_path / 'out'}", "progress=false"])
+    out = capsys.readouterr().out
+    assert rc == 0 and f"{len(ids)} frames predicted" in out and len(ids) == 41
+    files = sorted((tmp_path / "out" / PRED_DIR).glob("*.txt"))
+    assert [p.stem for p in files] == ids
+    assert sum(len(p.read_text().splitlines()) for p in files) > 0

@@ -54,9 +54,16 @@ def _check_parity(model, batch, path, det=None):
     return det
 
 
-@pytest.mark.parametrize("vt", [None, *EXPORTABLE])
-def test_onnxruntime_equals_torch_at_the_smoke_preset(vt, tmp_path):
-    model, cfg = _model("smoke", vt)
+# LXL-R, every exportable plugin, and the sampling family's assisted cells (two of them the lxl_occupancy and
+# depth_supervised presets)
+CELLS = [(None, ()), *((vt, ()) for vt in EXPORTABLE), ("sampling", ("assist=occupancy",)),
+         ("depth_sampling", ("assist=occupancy",)), ("depth_sampling", ("assist=depth_supervision",))]
+IDS = [f"{vt}{''.join('-' + e for e in extra)}" for vt, extra in CELLS]
+
+
+@pytest.mark.parametrize("vt,extra", CELLS, ids=IDS)
+def test_onnxruntime_equals_torch_at_the_smoke_preset(vt, extra, tmp_path):
+    model, cfg = _model("smoke", vt, *extra)
     batch = make_batch(cfg, batch_size=1, seed=1, num_points=400)
     spec = export(model, batch, tmp_path / "m.onnx")
     assert spec.inputs[:3] == ("pillar_points", "num_points", "pillar_coords")
@@ -70,9 +77,9 @@ def test_onnxruntime_equals_torch_at_the_smoke_preset(vt, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("vt", [None, "lxl_occupancy", "lss_splat"])
-def test_onnxruntime_equals_torch_at_the_small_preset(vt, tmp_path):
-    model, cfg = _model("small", vt)
+@pytest.mark.parametrize("vt,extra", CELLS, ids=IDS)
+def test_onnxruntime_equals_torch_at_the_small_preset(vt, extra, tmp_path):
+    model, cfg = _model("small", vt, *extra)
     batch = make_batch(cfg, batch_size=1, seed=1, num_points=600)
     export(model, batch, tmp_path / "m.onnx")
     _check_parity(model, batch, tmp_path / "m.onnx")
@@ -129,3 +136,10 @@ def test_lxl_export_writes_a_checked_graph_and_never_overwrites(tmp_path, smoke_
     lines = [x for x in r.stderr.splitlines() if x.strip()]
     assert r.returncode == 2 and len(lines) == 1 and "never overwrites" in lines[0]
     assert onnx_file.read_bytes() == before
+    # a graph that fails the check (a tolerance nothing meets) is not left behind, under --out or a temporary name
+    failed = tmp_path / "failed.onnx"
+    f = subprocess.run([*args[:-1], str(failed), "--tolerance", "-1"], env=lxl_env, capture_output=True, text=True,
+                       timeout=600)
+    lines = [x for x in f.stderr.splitlines() if x.strip()]
+    assert f.returncode == 1 and len(lines) == 1 and "does not match torch, nothing written" in lines[0], f.stderr
+    assert not failed.exists() and sorted(x.name for x in tmp_path.iterdir()) == ["m.onnx", "run"]

@@ -353,3 +353,49 @@ def test_a_preset_that_selects_a_config_group_option_is_recognised():
     other = SimpleNamespace(data=SimpleNamespace(tags={"preset": "small"},
                                                  params={**params, "view_transform": "sampling"}))
     assert identify(other, sig).presets == ()
+
+
+LIFTS_SWEEP = ROOT / "sweeps" / "lifts.yaml"
+
+
+def test_a_table_that_is_not_the_paper_s_has_no_paper_column_and_other_detectors_apart(tmp_path):
+    out = tmp_path / "sweep"
+    t = _tracker(out, "lifts")
+    for seed, car in ((0, 10.0), (1, 12.0)):
+        _fake_run(t, "oft", seed, car, 40.0, params={"choice/sweep_row": "oft"})
+    report = tmp_path / "reports" / "lifts.md"
+    assert report_main([str(LIFTS_SWEEP), "--output", str(out), "--report", str(report), "--preset", "small"]) == 0
+    text = report.read_text()
+    header = next(line for line in text.splitlines() if line.startswith("| Image Feature Lifting Method |"))
+    assert "paper" not in header and "Δ" not in header
+    assert _row(text, "| OFT (box averages) | None |")[2:4] == ["2", _pm(10.0, 12.0)]
+    assert "no row is the LXL paper's, so there is no paper column" in text
+    # the other detectors' numbers: a table of their own, after ours, headed as not ours, from the sweep file
+    assert "### Other detectors' published results (not ours)" in text
+    assert text.index("### Other detectors'") > text.index("| OFT (box averages) | None |")
+    rc = _row(text, "| RCFusion |")
+    assert rc[1] == "OFT (box averages) / None" and rc[4:6] == ["49.65", "69.23"]
+    assert _row(text, "| RPGFusion |")[1].startswith("Deformable spatial cross-attention / Radar BEV queries")
+    import json
+
+    data = json.loads(report.with_suffix(".json").read_text())
+    assert [d["detector"] for d in data["other_detectors"]] == ["SGDet3D", "RPGFusion", "RCFusion"]
+    assert all(not r["paper"] for r in data["rows"])
+
+
+@pytest.mark.parametrize("entry,needle", [
+    ("{detector: X, row: nope, dataset: VoD, metric: mAP, entire_area: 1, roi: 2}",
+     "other_detectors[0].row: expected a key of table.rows"),
+    ("{detector: X, row: oft, dataset: VoD, metric: mAP, entire_area: high, roi: 2}",
+     "other_detectors[0].entire_area: expected a number"),
+    ("{detector: X, row: oft, dataset: VoD, entire_area: 1, roi: 2}", "other_detectors[0].metric: expected a value"),
+])
+def test_a_bad_other_detectors_entry_is_one_line_naming_it(tmp_path, entry, needle):
+    from lxl.harness.sweep_file import SweepFileError
+
+    text = LIFTS_SWEEP.read_text()
+    bad = tmp_path / "lifts.yaml"
+    bad.write_text(text[:text.index("other_detectors:")] + f"other_detectors:\n  - {entry}\n")
+    with pytest.raises(SweepFileError) as e:
+        load_sweep(bad)
+    assert needle in str(e.value) and str(e.value).startswith(str(bad)) and "\n" not in str(e.value)

@@ -31,6 +31,17 @@ def test_contract_with_each_radar_assistance(name, assist):
     assert ("vt/depth" in report["aux_losses"]) == (assist == "depth_supervision")
 
 
+@pytest.mark.parametrize("assist", ["none", "occupancy"])
+def test_contract_of_deformable_attention_with_radar_queries(assist):
+    """``query_init: radar`` keeps the contract (with and without the occupancy assistance) and declares the radar BEV,
+    which the contract check then requires a gradient to reach."""
+    cfg = compose(["experiment=smoke", "view_transform=deformable_attention", "view_transform.query_init=radar",
+                   f"assist={assist}"])
+    report = check_view_transform(VIEW_TRANSFORMS.get("deformable_attention"), cfg, cfg.view_transform)
+    assert "radar_bev" in report["needs"] and report["out_shape"][1] == 6
+    assert ("radar_occupancy" in report["needs"]) == (assist == "occupancy")
+
+
 def test_contract_catches_a_plugin_that_mixes_frames():
     class Mixer(Sampling):
         def forward(self, inp):

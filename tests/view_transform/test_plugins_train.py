@@ -22,12 +22,12 @@ def _train_step(cfg, batch_size):
     opt.step()
     changed = [n for n, p in vt.named_parameters() if not torch.equal(p, before[n])]
     assert changed, "no view-transform parameter was updated"
-    return losses
+    return losses, model
 
 
 @pytest.mark.parametrize("name", VIEW_TRANSFORMS.names())
 def test_small_preset_trains_a_step(name):
-    losses = _train_step(compose(["experiment=small", f"view_transform={name}"]), batch_size=2)
+    losses, _ = _train_step(compose(["experiment=small", f"view_transform={name}"]), batch_size=2)
     assert ("vt/depth" in losses) == (name == "depth_supervised")
 
 
@@ -35,3 +35,23 @@ def test_small_preset_trains_a_step(name):
 @pytest.mark.parametrize("name", VIEW_TRANSFORMS.names())
 def test_paper_preset_trains_a_step(name):
     _train_step(compose(["experiment=lxl_vod", f"view_transform={name}"]), batch_size=1)
+
+
+# every option cell of the lift x assistance axis, and deformable attention's radar-initialised queries
+CELLS = [(n, [f"assist={a}"]) for n in VIEW_TRANSFORMS.names() for a in VIEW_TRANSFORMS.get(n).assists if a != "none"]
+CELLS += [("deformable_attention", ["view_transform.query_init=radar"]),
+          ("deformable_attention", ["view_transform.query_init=radar", "assist=occupancy"])]
+
+
+@pytest.mark.parametrize("name,options", CELLS, ids=[f"{n}-{'-'.join(o)}" for n, o in CELLS])
+def test_small_preset_trains_a_step_in_every_option_cell(name, options):
+    cfg = compose(["experiment=small", f"view_transform={name}", *options])
+    losses, model = _train_step(cfg, batch_size=2)
+    vt = model.camera.view_transform
+    # the builder wires what the cell needs: the occupancy net for occupancy, the radar BEV for radar queries
+    assert (model.occupancy is not None) == ("radar_occupancy" in vt.needs)
+    assert ("vt/depth" in losses) == ("assist=depth_supervision" in options)
+    if "view_transform.query_init=radar" in options:  # the radar BEV reaches the queries: its projection trains
+        assert vt.query_init == "radar" and "radar_bev" in vt.needs
+        radar = [p for n, p in vt.named_parameters() if n.startswith("radar_proj")]
+        assert radar and all(p.grad is not None and p.grad.abs().sum() > 0 for p in radar)
