@@ -113,8 +113,8 @@ def test_import_modules_imports_every_public_module(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("node, key, expected", [
-    ({"name": "sampling", "num_convs": 3, "impl": "fast", "cache_size": 16, "num_conv": 3},
-     "view_transform.num_conv", "expected one of name, num_convs, impl, cache_size, got 'num_conv'"),
+    ({"name": "sampling", "num_convs": 3, "impl": "fast", "cache_size": 16, "assist": "none", "num_conv": 3},
+     "view_transform.num_conv", "expected one of name, num_convs, impl, cache_size, assist, got 'num_conv'"),
     ({"name": "sampling", "impl": "fast", "cache_size": 16}, "view_transform.num_convs", "expected a value"),
     ({"name": "samplin"}, "view_transform.name", "expected one of crn_occupancy, deformable_attention, depth_sampling"),
     ({"num_convs": 3}, "view_transform.name", "got 'nothing'"),
@@ -126,5 +126,5 @@ def test_view_transform_config_keys_are_checked(node, key, expected):
 
 
 def test_a_valid_view_transform_config_returns_its_class():
-    node = {"name": "sampling", "num_convs": 3, "impl": "fast", "cache_size": 16}
+    node = {"name": "sampling", "num_convs": 3, "impl": "fast", "cache_size": 16, "assist": "none"}
     assert check_view_transform_config(node) is VIEW_TRANSFORMS.get("sampling")

@@ -129,8 +129,16 @@ def bench_view_transform(overrides: list[str], name: str, device: str | torch.de
     feats, depth, occ, batch, grid, strides = vt_inputs(compose(overrides), device)
     td = true_depth(batch, feats, grid)
     out: dict = {}
-    roles = timed_impls(name)
+    roles = impls = timed_impls(name)
     scope = "lift"
+    from lxl.view_transform import VIEW_TRANSFORMS
+
+    cap = VIEW_TRANSFORMS.get(name).literal_bench_max_voxels
+    voxels = grid.nz * grid.ny * grid.nx
+    if "literal" in roles and cap is not None and voxels > cap:
+        out.setdefault("notes", []).append(f"literal not timed: its oracle is a per-voxel loop, timed up to {cap} "
+                                           f"voxels (this grid: {voxels})")
+        roles = {k: v for k, v in roles.items() if k != "literal"}
     for role, impl in roles.items():
         vt = build_plugin(overrides, name, impl, grid, strides, device)
         scope = "lift" if vt.compress is not None else "forward"
@@ -179,7 +187,7 @@ def bench_view_transform(overrides: list[str], name: str, device: str | torch.de
         "fast_fwd_bwd_ms": f["fwd_bwd"]["median_ms"], "literal_fwd_bwd_ms": lit["fwd_bwd"]["median_ms"],
         "speedup_fwd_bwd": lit["fwd_bwd"]["median_ms"] / f["fwd_bwd"]["median_ms"],
         "lut_build_ms": round(f["first_call_ms"] - f["fwd"]["median_ms"], 2), "detail": out,
-        "impls": list(roles.values()), "scope": scope,
+        "impls": list(impls.values()), "scope": scope,
     }
 
 

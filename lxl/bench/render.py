@@ -110,10 +110,17 @@ def markdown(res: dict) -> str:
         lines += ["| view transform (lift) | fast fwd ms | literal fwd ms | speed-up | fast fwd+bwd ms | "
                   "literal fwd+bwd ms | speed-up | LUT build ms | load |",
                   "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    def ms(v, spec=".1f", suffix=""):
+        return "—" if v is None or math.isnan(v) else f"{v:{spec}}{suffix}"
+
+    notes = []
     for name, r in res["view_transform"].items():
-        lines.append(f"| {name} | {r['fast_ms']:.1f} | {r['literal_ms']:.1f} | {r['speedup']:.1f}x | "
-                     f"{r['fast_fwd_bwd_ms']:.1f} | {r['literal_fwd_bwd_ms']:.1f} | {r['speedup_fwd_bwd']:.1f}x | "
-                     f"{r['lut_build_ms']:.0f} | {load(r)} |")
+        lines.append(f"| {name} | {ms(r['fast_ms'])} | {ms(r['literal_ms'])} | {ms(r['speedup'], '.1f', 'x')} | "
+                     f"{ms(r['fast_fwd_bwd_ms'])} | {ms(r['literal_fwd_bwd_ms'])} | "
+                     f"{ms(r['speedup_fwd_bwd'], '.1f', 'x')} | {ms(r['lut_build_ms'], '.0f')} | {load(r)} |")
+        notes += [f"{name}: {n}." for n in (r.get("detail") or {}).get("notes", [])]
+    if notes:
+        lines += [""] + [f"- {n}" for n in notes]
     if "ratios" in res:
         r = {k.replace("crn_occupancy_over_lxl_occupancy_", ""): v for k, v in res["ratios"].items()}
         lines += ["", f"crn_occupancy / lxl_occupancy lift time: fast {r['fast_ms']:.2f}x, literal "

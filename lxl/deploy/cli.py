@@ -122,6 +122,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"lxl-export: error: --out: {out} appeared while exporting; nothing overwritten", file=sys.stderr,
                   flush=True)
             return 2
+        except OSError:  # a file system without hard links (FAT, some network mounts): rename, after one more check
+            if out.exists() or out.is_symlink():
+                print(f"lxl-export: error: --out: {out} appeared while exporting; nothing overwritten",
+                      file=sys.stderr, flush=True)
+                return 2
+            os.replace(unchecked, out)
         print(f"lxl-export: wrote {out} ({out.stat().st_size / 1e6:.1f} MB; inputs {', '.join(spec.inputs)}; "
               f"image {spec.image_shape}); {check}", flush=True)
         return 0

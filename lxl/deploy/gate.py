@@ -225,6 +225,8 @@ def read_gate_file(path: Path) -> dict:
         raise ConfigError("checkpoint", "a gate file written by lxl-gate (JSON)", f"{path}: {e}") from None
     if not isinstance(d, dict) or d.get("kind") != GATE_KIND or not {"lxl", "lxl_r", "thresholds"} <= set(d):
         raise ConfigError("checkpoint", "a gate file written by lxl-gate (kind, lxl, lxl_r, thresholds)", str(path))
-    for k in ("lxl", "lxl_r"):  # relative paths are relative to the gate file's folder
+    for k in ("lxl", "lxl_r"):  # relative paths are relative to the gate file's folder (absolute ones stay)
+        if not isinstance(d[k], str) or not d[k]:
+            raise ConfigError("checkpoint", f"a gate file whose {k!r} is a checkpoint path", f"{path}: {d[k]!r}")
         d[k] = str((Path(path).resolve().parent / d[k]).resolve())
     return d

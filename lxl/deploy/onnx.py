@@ -5,7 +5,8 @@ Where the graph starts and ends:
 * **Before the graph** (torch, :func:`graph_inputs`): the radar points' hard pillarisation
   (:func:`lxl.radar.hard_pillarize`: sorting points into at most T slots of at most M pillars is a data-dependent
   loop that ONNX has no operator for). Its output, ``pillar_points`` (M, T, F), ``num_points`` (M,) and
-  ``pillar_coords`` (M, 4), is the graph's radar input, with M dynamic.
+  ``pillar_coords`` (M, 4), is the graph's radar input, with M dynamic; for ``crn_occupancy`` also the points'
+  voxelisation into the image frustum (``frustum_cells``, a scatter as well).
 * **In the graph**: the pillar feature net, the scatter onto the BEV canvas, SECOND + FPN, the radar occupancy net,
   for LXL the image backbone + neck (from the uint8 image, normalised in the graph), the depth net, the view
   transform, the fusion, and the CenterPoint head's convolutions.
@@ -20,12 +21,16 @@ new calibration needs no re-export; the image size is fixed by the export (the g
 shape of the example batch). Batch size is 1.
 
 What exports: LXL-R, and LXL with ``sampling``, ``depth_sampling``, ``depth_supervised``, ``lxl_occupancy``,
-``lss_splat`` (without radar assistance) (:data:`EXPORTABLE`). Refused with one line
-(:func:`check_exportable`): plugins that read the radar points inside the lift (``crn_occupancy``'s frustum
-voxelisation, ``radar_depth_lss``'s sparse depth maps, a ``depth_supervision`` assistance), the radar BEV
-(``deformable_attention``'s radar queries) or the true depth (``oracle_depth``, an oracle of synthetic data), and
-those in :data:`NOT_EXPORTED` (``oft``: its trace did not finish; ``deformable_attention``: not checked yet).
-``depth_supervised`` reads the radar points only for its training loss, which the graph leaves out.
+``crn_occupancy``, ``lss_splat`` and ``deformable_attention`` (:data:`EXPORTABLE`), with the ``occupancy``
+assistance of the lifts that offer it and deformable attention's radar-initialised queries (the radar BEV is
+computed inside the graph). ``crn_occupancy``'s radar points are voxelised into the image frustum before the graph
+(:data:`PRE_VOXELISED`; the graph input ``frustum_cells``), and its masked 3-D convs run dense with the mask applied
+after every block (``FrustumOccupancyNet.dense_masked``: the sparse convs' numbers in eval mode). Refused with one
+line (:func:`check_exportable`): plugins that read the radar points inside the forward pass (``radar_depth_lss``'s
+sparse depth maps, ``lss_splat``'s ``depth_supervision`` loss) or the true depth (``oracle_depth``, an oracle of
+synthetic data), and those in :data:`NOT_EXPORTED` (``oft``: its trace did not finish).
+``depth_supervised`` (= ``depth_sampling`` x ``depth_supervision``) reads the radar points only for its training
+loss, which the graph leaves out.
 """
 
 from __future__ import annotations
@@ -45,16 +50,16 @@ from lxl.model import Detector
 from lxl.types import Batch, Detections
 from lxl.view_transform.base import (
     DEPTH_SUPERVISION,
-    RADAR_BEV,
     RADAR_POINTS,
     TRUE_DEPTH,
+    ViewTransformInput,
 )
 
 #: the view transforms whose LXL exports (LXL-R always does)
-EXPORTABLE = ("sampling", "depth_sampling", "depth_supervised", "lxl_occupancy", "lss_splat")
+EXPORTABLE = ("sampling", "depth_sampling", "depth_supervised", "lxl_occupancy", "crn_occupancy", "lss_splat",
+              "deformable_attention")
 #: why a plugin whose inputs would allow it does not export (measured)
-NOT_EXPORTED = {"oft": "tracing its integral-image box sums did not finish in 100 s and 4 GB at the smoke preset",
-                "deformable_attention": "not checked for export yet"}
+NOT_EXPORTED = {"oft": "tracing its integral-image box sums did not finish in 100 s and 4 GB at the smoke preset"}
 #: the maps of one head task, in the graph's output order
 TASK_FIELDS = ("heatmap", "reg", "height", "dim", "rot")
 #: ONNX opset of the export (GridSample on 5-D inputs, the depth volume's trilinear taps, needs 20)
@@ -65,6 +70,9 @@ LOSS_ONLY_POINTS = frozenset({"depth_supervised"})
 #: (plugin, assist) cells whose radar-point input is likewise a training loss only (depth_sampling x
 #: depth_supervision is the depth_supervised preset)
 LOSS_ONLY_ASSISTS = frozenset({("depth_sampling", DEPTH_SUPERVISION)})
+#: plugins whose radar points are voxelised before the graph (a scatter, as the pillarisation), the cells then being a
+#: graph input (``frustum_cells``)
+PRE_VOXELISED = frozenset({"crn_occupancy"})
 
 
 class ExportError(ValueError):
@@ -80,12 +88,13 @@ def check_exportable(model: Detector) -> None:
     needs = set(vt.needs)
     assist = getattr(vt, "assist", None)
     loss_only = name in LOSS_ONLY_POINTS or (name, assist) in LOSS_ONLY_ASSISTS
-    if loss_only:
+    if loss_only or name in PRE_VOXELISED:
         needs.discard(RADAR_POINTS)
     if assist == DEPTH_SUPERVISION and not loss_only:
-        raise ExportError(f"view_transform.assist=depth_supervision ({name}): the lift reads the radar points; "
-                          f"exportable: LXL-R and {', '.join(EXPORTABLE)} without it")
-    blocked = sorted(needs & {RADAR_POINTS, RADAR_BEV, TRUE_DEPTH})
+        raise ExportError(f"view_transform.assist=depth_supervision ({name}): its forward pass reads the radar "
+                          f"points for the depth loss; exportable: LXL-R and {', '.join(EXPORTABLE)} (depth_sampling "
+                          "also with depth_supervision)")
+    blocked = sorted(needs & {RADAR_POINTS, TRUE_DEPTH})  # the radar BEV is computed inside the graph
     if blocked or name not in EXPORTABLE:
         why = f"its lift reads {', '.join(blocked)}" if blocked else NOT_EXPORTED.get(name, "not checked for export")
         raise ExportError(f"view_transform={name}: not exportable ({why}); exportable: LXL-R and "
@@ -102,6 +111,8 @@ def literal_copy(model: Detector) -> Detector:
             for part in ("lifter", "splatter"):
                 if hasattr(vt, part):
                     getattr(vt, part).impl = "literal"
+        if hasattr(vt, "occupancy_net"):  # CRN: the sparse convs' eval-mode equal with fixed shapes
+            vt.occupancy_net.dense_masked = True
     return m
 
 
@@ -116,7 +127,8 @@ class DetectorGraph(nn.Module):
 
     def forward(self, pillar_points: torch.Tensor, num_points: torch.Tensor, pillar_coords: torch.Tensor,
                 images: torch.Tensor | None = None, image_sizes: torch.Tensor | None = None,
-                img_T_radar: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
+                img_T_radar: torch.Tensor | None = None,
+                frustum_cells: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
         m = self.model  # the detector's own stages (lxl.model), from the pillarisation on
         from lxl.radar.pillars import Pillars
 
@@ -126,7 +138,14 @@ class DetectorGraph(nn.Module):
         image_bev = None
         if m.camera is not None:
             levels = m.camera.encode_images(images, image_sizes)
-            image_bev = m.camera.lift(levels, self.image_shape, img_T_radar, occupancy).bev
+            if frustum_cells is None:
+                image_bev = m.camera.lift(levels, self.image_shape, img_T_radar, occupancy, radar_bev=radar_bev).bev
+            else:  # CRN: the radar cells voxelised before the graph
+                vt = m.camera.view_transform
+                depth, logits = m.camera.predict_depth(levels)
+                inp = ViewTransformInput(image_feats=tuple(levels), image_shape=self.image_shape,
+                                         img_T_radar=img_T_radar, depth=depth, depth_logits=logits)
+                image_bev = vt.from_cells(inp, frustum_cells.to(levels[0].dtype)).bev
         bev = m.fuse(image_bev, radar_bev)
         outs = m.head(bev)
         return tuple(getattr(o, f) for o in outs for f in TASK_FIELDS)
@@ -153,6 +172,13 @@ def graph_inputs(model: Detector, batch: Batch) -> dict[str, torch.Tensor]:
         if batch.images is None:
             raise ExportError("an LXL graph needs the batch's images (Batch.images is None)")
         out.update(images=batch.images, image_sizes=batch.image_sizes.long(), img_T_radar=batch.img_T_radar.float())
+        vt = model.camera.view_transform
+        if (vt.name or "") in PRE_VOXELISED:  # the frustum of the traced image size (padded to the largest stride)
+            h, w = (int(v) for v in batch.images.shape[-2:])
+            stride = int(vt.strides[vt.frustum_level])
+            out["frustum_cells"] = vt.voxelize_points(batch.points, batch.points_mask, batch.point_features,
+                                                      batch.img_T_radar, (h, w), (-(-h // stride), -(-w // stride))
+                                                      ).float()
     return out
 
 

@@ -7,7 +7,7 @@
 ``input`` a folder in the layout of the dataset the checkpoint was trained on (VoD or TJ4DRadSet; labels optional);
 ``split`` an ``ImageSets`` split to restrict to (default: every radar frame of the folder); ``max_frames`` the first N
 of them only; ``dataset_root`` where an old checkpoint's training data now lives (to recompute its feature
-statistics). ``output`` is made by
+statistics). ``output`` (default: ``lxl_predict_<input folder name>[_<split>]`` in the current folder) is made by
 the command; running again into it resumes (frames already written are skipped); a folder the command did not make
 is refused. Frames that cannot be read or run are named, skipped and listed at the end (exit status 1 then;
 0 when every frame was written). The end prints the frames per second (reading, model, writing).
@@ -16,13 +16,14 @@ is refused. Frames that cannot be read or run are named, skipped and listed at t
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 from lxl.errors import ConfigError, DataFormatError
 
 KEYS = {"checkpoint": None, "input": None, "output": None, "split": None, "vis": "false", "vis_score": "0.3",
         "device": "cpu", "threads": None, "progress": "true", "dataset_root": None,
         "max_frames": None}
-USAGE = ("usage: lxl-predict checkpoint=FILE(.pt|.onnx) input=DIR output=DIR [split=NAME] [vis=true] "
+USAGE = ("usage: lxl-predict checkpoint=FILE(.pt|.onnx|.json) input=DIR [output=DIR] [split=NAME] [vis=true] "
          "[vis_score=0.3] [device=cpu] [threads=N] [progress=true] [max_frames=N] [dataset_root=DIR]")
 
 
@@ -42,9 +43,12 @@ def parse(argv: list[str]) -> dict:
         if not eq or key not in KEYS:
             raise ConfigError("argument", f"key=value with a key of {', '.join(KEYS)}", a)
         args[key] = value
-    for key in ("checkpoint", "input", "output"):
+    for key in ("checkpoint", "input"):
         if not args[key]:
             raise ConfigError(key, f"{key}=... ({USAGE})", "nothing")
+    if not args["output"]:  # default: a new folder in the current one, named after the input (and the split)
+        name = Path(args["input"]).expanduser().resolve().name or "input"
+        args["output"] = str(Path.cwd() / f"lxl_predict_{name}{'_' + args['split'] if args['split'] else ''}")
     args["vis"], args["progress"] = _bool("vis", args["vis"]), _bool("progress", args["progress"])
     for key, kind in (("vis_score", float), ("threads", int), ("max_frames", int)):
         if args[key] is not None:

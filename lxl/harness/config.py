@@ -68,6 +68,16 @@ def resolved_container(cfg: DictConfig) -> dict:
     return c
 
 
+#: view-transform options added after runs of the plugin existed, with the value that is the plugin's behaviour
+#: before the option: a stored config without the key gets it (:func:`upgrade_stored_config`), and the key at this
+#: value leaves the config hash as it was (:func:`config_hash`), so earlier checkpoints load, finished runs are
+#: still recognised and interrupted ones resume
+LATER_VIEW_TRANSFORM_OPTIONS = {
+    "sampling": {"assist": "none"},
+    "depth_sampling": {"assist": "none", "depth_loss_weight": 3.0},
+}
+
+
 def config_hash(cfg: DictConfig) -> str:
     """A short hash of everything that determines a run's results (data, model, optimisation, seed)."""
     c = resolved_container(cfg)
@@ -75,6 +85,11 @@ def config_hash(cfg: DictConfig) -> str:
         c.pop(k, None)
     for k in NON_SEMANTIC_TRAINER_KEYS:
         c.get("trainer", {}).pop(k, None)
+    vt = c.get("view_transform")
+    if isinstance(vt, dict):
+        for k, v in LATER_VIEW_TRANSFORM_OPTIONS.get(vt.get("name"), {}).items():
+            if k in vt and vt[k] == v:
+                vt.pop(k)
     return hashlib.sha1(json.dumps(c, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -144,9 +159,15 @@ LEGACY_RADAR_KEYS = {
 
 def upgrade_stored_config(stored: DictConfig) -> DictConfig:
     """A configuration stored in a checkpoint by an earlier lxl, in today's key layout (a copy): the flat radar
-    keys (``radar.pfn_channels``, ...) move to ``radar.pillar`` / ``radar.second`` / ``radar.fpn``. The values, and
-    so the model, are unchanged; a config already in today's layout is returned as a copy."""
+    keys (``radar.pfn_channels``, ...) move to ``radar.pillar`` / ``radar.second`` / ``radar.fpn``, and a view
+    transform's options added since get the value of its earlier behaviour (:data:`LATER_VIEW_TRANSFORM_OPTIONS`).
+    The values, and so the model, are unchanged; a config already in today's layout is returned as a copy."""
     out = OmegaConf.create(OmegaConf.to_container(stored, resolve=True))
+    vt = out.get("view_transform")
+    if vt is not None:  # options added to a plugin since: the value that is its earlier behaviour
+        for k, v in LATER_VIEW_TRANSFORM_OPTIONS.get(vt.get("name"), {}).items():
+            if k not in vt:
+                vt[k] = v
     radar = out.get("radar")
     if radar is None or not any(k in radar for k in LEGACY_RADAR_KEYS):
         return out

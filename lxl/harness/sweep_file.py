@@ -69,6 +69,9 @@ def check_other_detectors(spec: DictConfig, path: Path) -> None:
         for f in OTHER_DETECTOR_FIELDS:
             if d.get(f) is None:
                 raise SweepFileError(f"{where}.{f}: expected a value")
+        for k in d:
+            if k not in (*OTHER_DETECTOR_FIELDS, "note"):
+                raise SweepFileError(f"{where}.{k}: expected one of {', '.join(OTHER_DETECTOR_FIELDS)}, note")
         if str(d.row) not in keys:
             raise SweepFileError(f"{where}.row: expected a key of table.rows ({', '.join(sorted(keys))}); "
                                  f"got {d.row!r}")

@@ -1,9 +1,10 @@
 """The radar-assistance axis: what ``assist: none | occupancy | depth_supervision`` does to a lift.
 
-The paper's ablation table has two axes, the lifting method and the radar assistance. Every lift takes the
-assistance as a second option, so ``view_transform=<lift> assist=<assistance>`` (the ``conf/assist/`` group) is any
-cell where it is meaningful; ``assist: none`` (each YAML's default) is the lift alone, i.e. the paper rows
-``sampling``, ``depth_sampling`` and ``lss_splat``. Two paper rows are presets of cells, with the same modules,
+The paper's ablation table has two axes, the lifting method and the radar assistance. Every lift (all plugins
+but the presets, ``crn_occupancy`` and ``oracle_depth``, below) takes the assistance as a second option, so
+``view_transform=<lift> assist=<assistance>`` (the ``conf/assist/`` group) is any cell where it is meaningful;
+``assist: none`` (each YAML's default) is the lift alone, i.e. the paper rows ``sampling``, ``depth_sampling`` and
+``lss_splat``. Two paper rows are presets of cells, with the same modules,
 parameters and numbers: ``lxl_occupancy`` is ``depth_sampling`` x ``occupancy`` and ``depth_supervised`` is
 ``depth_sampling`` x ``depth_supervision``. ``crn_occupancy`` keeps its own name and no axis: its occupancy is
 computed from radar points voxelised in the image frustum, not from the radar BEV, so it is not this axis's

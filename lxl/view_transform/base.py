@@ -155,6 +155,9 @@ class ViewTransform(nn.Module):
     assists: ClassVar[tuple[str, ...]] = ()
     summary: ClassVar[str] = ""
     paper: ClassVar[str] = ""
+    #: the largest voxel grid ``lxl-bench`` times the literal oracle on (None: every grid); an oracle written as a
+    #: per-voxel Python loop is for the tests' grids, and takes many minutes a call on the paper's
+    literal_bench_max_voxels: ClassVar[int | None] = None
     compress: HeightCompression | None
 
     def __init__(self, grid: Grid, in_channels: int, out_channels: int, strides: tuple[int, ...]) -> None:

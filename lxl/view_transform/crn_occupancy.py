@@ -174,6 +174,11 @@ class FrustumOccupancyNet(nn.Module):
         prior: initial occupancy of the kept cells (the last bias is ``logit(prior)``; CRN's
             ``bias_init_with_prob(0.01)``).
         mask_radius: r >= 0 (cells kept around the occupied ones), or None for no mask.
+
+    Attributes:
+        dense_masked: run the masked net as dense convs whose outputs are zeroed outside the mask after every block
+            (:meth:`forward_dense_masked`): in eval mode the same numbers as the sparse convs, with fixed shapes (the
+            ONNX export sets it); False (default) runs the sparse convs.
     """
 
     def __init__(self, in_channels: int, width: int, num_layers: int, prior: float, mask_radius: int | None) -> None:
@@ -191,10 +196,29 @@ class FrustumOccupancyNet(nn.Module):
         self.convs = nn.Sequential(*layers)  # blocks of (conv, BN, ReLU)
         self.out = nn.Conv3d(c, 1, 1)
         nn.init.constant_(self.out.bias, -math.log((1 - prior) / prior))
+        self.dense_masked = False
+
+    def forward_dense_masked(self, cells: torch.Tensor) -> torch.Tensor:
+        """The masked net as dense convs: each block ``ReLU(BN(conv(x))) * mask``, then ``sigmoid(conv1x1) * mask``.
+        A kept cell's conv reads zeros at the cells outside the mask (the input is zero there too: the mask covers
+        the occupied cells), as the sparse conv does; with BatchNorm's running statistics (eval mode) every kept
+        cell gets the sparse net's value. Training mode would take BatchNorm statistics over the whole frustum, so
+        it is refused."""
+        if self.training:
+            raise RuntimeError("FrustumOccupancyNet.forward_dense_masked is the eval-mode form (BatchNorm statistics "
+                               "over the active cells need the sparse convs)")
+        keep = occupied_mask(cells, self.mask_radius)  # (B', 1, D, h, w)
+        x = cells
+        for i in range(0, len(self.convs), 3):
+            conv, bn, relu = self.convs[i], self.convs[i + 1], self.convs[i + 2]
+            x = relu(bn(conv(x))) * keep
+        return (self.out(x).sigmoid() * keep)[:, 0]  # (B', 1, D, h, w) -> (B', D, h, w)
 
     def forward(self, cells: torch.Tensor) -> torch.Tensor:
         if self.mask_radius is None:
             return self.out(self.convs(cells)).sigmoid()[:, 0]  # (B', 1, D, h, w) -> (B', D, h, w)
+        if self.dense_masked:
+            return self.forward_dense_masked(cells)
         keep = occupied_mask(cells, self.mask_radius)[:, 0] > 0  # (B', D, h, w)
         active = keep.nonzero()  # (M, 4) (b, d, y, x)
         neighbours = neighbour_index(active, tuple(keep.shape))  # (M, 27)
@@ -260,18 +284,21 @@ class CRNOccupancy(ViewTransform):
 
     def voxelize(self, inp: ViewTransformInput) -> torch.Tensor:
         """The radar cell inputs on the frustum of ``frustum_level``: (B, N, C_in, D, h, w) in the features' dtype."""
-        pts = inp.radar_points
-        if pts is None or inp.radar_points_mask is None:
+        feat = inp.image_feats[self.frustum_level]
+        return self.voxelize_points(inp.radar_points, inp.radar_points_mask, inp.point_features, inp.img_T_radar,
+                                    inp.image_shape, tuple(feat.shape[-2:])).to(feat.dtype)
+
+    def voxelize_points(self, pts, mask, point_features, img_T_radar, image_shape, frustum_shape) -> torch.Tensor:
+        """:meth:`voxelize` from its parts (the exported graph's pre-step: the frustum of ``frustum_shape`` (h, w)
+        cells); (B, N, C_in, D, h, w)."""
+        if pts is None or mask is None:
             raise ValueError(f"view transform {self.name!r}: ViewTransformInput.radar_points and radar_points_mask "
                              "are required")
-        names = tuple(inp.point_features)
+        names = tuple(point_features)
         if (names and names != self.point_features) or pts.shape[-1] != len(self.point_features):
             raise ValueError(f"view transform {self.name!r}: radar points have columns {list(names)} "
                              f"(F={pts.shape[-1]}) but view_transform.point_features is {list(self.point_features)}")
-        feat = inp.image_feats[self.frustum_level]
-        cells = voxelize_frustum(pts, inp.radar_points_mask, inp.img_T_radar, inp.image_shape,
-                                 tuple(feat.shape[-2:]), self.grid)
-        return cells.to(feat.dtype)
+        return voxelize_frustum(pts, mask, img_T_radar, image_shape, tuple(frustum_shape), self.grid)
 
     def predict_occupancy(self, cells: torch.Tensor) -> torch.Tensor:
         """(B, N, C_in, D, h, w) cell inputs -> (B, N, D, h, w) occupancy in image coordinates."""
@@ -292,6 +319,11 @@ class CRNOccupancy(ViewTransform):
         return self.lifter(inp, occupancy).voxels
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
-        occupancy = self.predict_occupancy(self.voxelize(inp))  # (B, N, D, h, w)
+        return self.from_cells(inp, self.voxelize(inp))
+
+    def from_cells(self, inp: ViewTransformInput, cells: torch.Tensor) -> ViewTransformOutput:
+        """The rest of :meth:`forward` on voxelised radar cells (B, N, C_in, D, h, w) (the exported graph's entry:
+        the voxelisation, a scatter of the points, runs before it)."""
+        occupancy = self.predict_occupancy(cells)  # (B, N, D, h, w)
         res = self.lifter(inp, occupancy)
         return ViewTransformOutput(bev=self.compress(res.folded), voxels=res.voxels)

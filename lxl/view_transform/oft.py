@@ -244,6 +244,9 @@ class OFT(ViewTransform):
 
     needs = frozenset({IMAGE_FEATS})
     impls = ("fast", "literal")
+    # oft_literal loops over voxels in Python: ~10 s a forward call on the paper's 160 x 160 x 5 grid and far more
+    # with autograd, so lxl-bench times it up to the small preset's grid only
+    literal_bench_max_voxels = 64 * 64 * 8
     assists = (NO_ASSIST, OCCUPANCY_ASSIST)
     summary = "OFT: each voxel's projected cell box averaged with integral images, summed over levels"
     paper = "(after LXL: RCFusion's lift; Roddick et al. 2019)"

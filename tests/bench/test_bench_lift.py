@@ -79,3 +79,21 @@ def test_vt_call_passes_only_what_the_plugin_needs():
     inp = _vt_call(every, feats, depth, occ, batch)
     assert inp.depth[0] is depth[0] and inp.radar_occupancy is occ and inp.radar_points is batch.points
     assert inp.radar_points_mask is batch.points_mask and inp.point_features == batch.point_features
+
+
+def test_a_literal_above_its_plugin_s_bench_grid_is_not_timed_and_says_so(monkeypatch):
+    """A plugin whose literal oracle is a per-voxel loop (``literal_bench_max_voxels``, OFT's) has only its fast path
+    timed on a larger grid, and the result says why."""
+    from lxl.bench.lift import bench_view_transform
+
+    oft = VIEW_TRANSFORMS.get("oft")
+    assert oft.literal_bench_max_voxels == 64 * 64 * 8
+    monkeypatch.setattr(oft, "literal_bench_max_voxels", 10)  # smaller than the smoke grid
+    runs = {"fast": 1, "literal": 1, "warmup_vt": 0}
+    r = bench_view_transform(["experiment=smoke"], "oft", "cpu", runs, log=lambda m: None)
+    assert r["fast_ms"] > 0 and math.isnan(r["literal_ms"]) and math.isnan(r["speedup"])
+    assert r["impls"] == ["fast", "literal"] and "literal not timed: its oracle is a per-voxel loop" in \
+        r["detail"]["notes"][0]
+    monkeypatch.setattr(oft, "literal_bench_max_voxels", None)  # no cap: both timed
+    r = bench_view_transform(["experiment=smoke"], "oft", "cpu", runs, log=lambda m: None)
+    assert r["literal_ms"] > 0 and "notes" not in r["detail"]

@@ -206,3 +206,20 @@ def test_lxl_gate_end_to_end_and_its_gate_file_runs_in_lxl_predict(tmp_path, smo
         np.testing.assert_allclose(xs, ys, atol=1e-4)
         n += len(xn)
     assert n > 0
+
+
+def test_a_gate_file_reads_relative_and_absolute_checkpoint_paths_and_refuses_others(tmp_path):
+    from lxl.deploy.gate import GATE_KIND, read_gate_file
+
+    (tmp_path / "runs").mkdir()
+    gate = tmp_path / "out" / "s0" / "gate.json"
+    gate.parent.mkdir(parents=True)
+    base = {"kind": GATE_KIND, "thresholds": {}}
+    gate.write_text(json.dumps({**base, "lxl": "../../runs/a.pt", "lxl_r": str(tmp_path / "runs" / "b.pt")}))
+    d = read_gate_file(gate)
+    assert d["lxl"] == str((tmp_path / "runs" / "a.pt").resolve())  # relative to the gate file's folder
+    assert d["lxl_r"] == str((tmp_path / "runs" / "b.pt").resolve())  # an earlier file's absolute path
+    gate.write_text(json.dumps({**base, "lxl": 3, "lxl_r": "b.pt"}))
+    with pytest.raises(ConfigError, match="'lxl' is a checkpoint path") as e:
+        read_gate_file(gate)
+    assert "\n" not in str(e.value)

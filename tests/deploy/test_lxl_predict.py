@@ -275,14 +275,19 @@ def test_the_real_vod_sample_without_labels_or_splits(real_vod, tmp_path, capsys
     assert sorted(p.stem for p in (tmp_path / "out" / "vis").glob("*.png")) == ids
 
 
-def test_the_real_tj4d_sample_without_labels(real_tj4d, tmp_path, capsys):
-    """41 real TJ4DRadSet frames (no images: the radar-only LXL-R), labels removed."""
+def test_the_real_tj4d_sample_without_labels(real_tj4d, tmp_path, capsys, monkeypatch):
+    """41 real TJ4DRadSet frames (no images: the radar-only LXL-R), labels removed; with no ``output=`` the files go
+    to a new folder named after the input in the current folder."""
     path = _checkpoint_on(tmp_path, ["dataset=tj4d", f"dataset.root={real_tj4d}", "model=lxl_r"])
     rec = _unlabelled_copy(real_tj4d, tmp_path, ["training/label_2"])
     ids = sorted(p.stem for p in (rec / "training" / "velodyne").glob("*.bin"))
-    rc = predict_main([f"checkpoint={path}", f"input={rec}", f"output={tmp_path / 'out'}", "progress=false"])
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    rc = predict_main([f"checkpoint={path}", f"input={rec}", "progress=false"])
     out = capsys.readouterr().out
     assert rc == 0 and f"{len(ids)} frames predicted" in out and len(ids) == 41
-    files = sorted((tmp_path / "out" / PRED_DIR).glob("*.txt"))
+    assert str(work / "lxl_predict_rec") in out
+    files = sorted((work / "lxl_predict_rec" / PRED_DIR).glob("*.txt"))
     assert [p.stem for p in files] == ids
     assert sum(len(p.read_text().splitlines()) for p in files) > 0

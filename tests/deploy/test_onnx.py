@@ -17,6 +17,7 @@ from lxl.deploy.onnx import (
     OnnxDetector,
     check_exportable,
     export,
+    graph_inputs,
     max_relative_error,
     same_detections,
     torch_task_outputs,
@@ -54,10 +55,12 @@ def _check_parity(model, batch, path, det=None):
     return det
 
 
-# LXL-R, every exportable plugin, and the sampling family's assisted cells (two of them the lxl_occupancy and
-# depth_supervised presets)
+# LXL-R, every exportable plugin, the assisted cells that export (two of them the lxl_occupancy and depth_supervised
+# presets) and deformable attention's radar-initialised queries
 CELLS = [(None, ()), *((vt, ()) for vt in EXPORTABLE), ("sampling", ("assist=occupancy",)),
-         ("depth_sampling", ("assist=occupancy",)), ("depth_sampling", ("assist=depth_supervision",))]
+         ("depth_sampling", ("assist=occupancy",)), ("depth_sampling", ("assist=depth_supervision",)),
+         ("lss_splat", ("assist=occupancy",)), ("deformable_attention", ("assist=occupancy",)),
+         ("deformable_attention", ("view_transform.query_init=radar",))]
 IDS = [f"{vt}{''.join('-' + e for e in extra)}" for vt, extra in CELLS]
 
 
@@ -68,6 +71,9 @@ def test_onnxruntime_equals_torch_at_the_smoke_preset(vt, extra, tmp_path):
     spec = export(model, batch, tmp_path / "m.onnx")
     assert spec.inputs[:3] == ("pillar_points", "num_points", "pillar_coords")
     assert (len(spec.inputs) == 3) == (vt is None)
+    if vt == "crn_occupancy":  # the radar voxelised in the frustum before the graph: an input, with occupied cells
+        assert spec.inputs[-1] == "frustum_cells"
+        assert float(graph_inputs(model, batch)["frustum_cells"][:, :, 0].sum()) > 0
     det = _check_parity(model, batch, tmp_path / "m.onnx")
     # M (the number of pillars) is dynamic: another frame's point cloud runs through the same graph
     other = make_batch(cfg, batch_size=1, seed=2, num_points=150)
@@ -102,7 +108,6 @@ def test_the_calibration_is_a_graph_input(tmp_path):
 
 
 @pytest.mark.parametrize(("vt", "extra", "needle"), [
-    ("crn_occupancy", [], "view_transform=crn_occupancy: not exportable \\(its lift reads radar_points\\)"),
     ("oracle_depth", [], "view_transform=oracle_depth: not exportable \\(its lift reads true_depth\\)"),
     ("radar_depth_lss", [], "view_transform=radar_depth_lss: not exportable \\(its lift reads radar_points\\)"),
     ("lss_splat", ["assist=depth_supervision"], "view_transform.assist=depth_supervision \\(lss_splat\\)"),

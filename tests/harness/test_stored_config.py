@@ -43,3 +43,40 @@ def test_today_s_layout_is_returned_unchanged_and_eval_config_upgrades():
     out = eval_config(ev, OmegaConf.create(_old_layout(cfg)))
     check_run_config(out)
     assert OmegaConf.to_container(out.radar) == OmegaConf.to_container(cfg.radar, resolve=True)
+
+
+@pytest.mark.parametrize("vt", ["sampling", "depth_sampling"])
+def test_a_config_stored_before_the_assistance_option_loads_and_keeps_its_hash(vt):
+    """``sampling`` / ``depth_sampling`` gained ``assist`` (and ``depth_loss_weight``) after runs of them existed: a
+    stored config without the keys gets the values of the earlier behaviour, and today's config at those values has
+    the earlier config hash (finished runs are recognised, interrupted ones resume)."""
+    import hashlib
+    import json
+
+    from lxl.harness.config import (
+        LATER_VIEW_TRANSFORM_OPTIONS,
+        NON_SEMANTIC_KEYS,
+        NON_SEMANTIC_TRAINER_KEYS,
+        config_hash,
+    )
+
+    cfg = compose(["experiment=smoke", "paths.output_dir=x", f"view_transform={vt}"])
+    old = OmegaConf.to_container(cfg, resolve=True)
+    for k in LATER_VIEW_TRANSFORM_OPTIONS[vt]:
+        old["view_transform"].pop(k)
+    with pytest.raises(ConfigError, match="view_transform.assist"):
+        check_run_config(OmegaConf.create(copy.deepcopy(old)))  # what lxl-eval would say without the upgrade
+    up = upgrade_stored_config(OmegaConf.create(old))
+    assert OmegaConf.to_container(up) == OmegaConf.to_container(cfg, resolve=True)
+    check_run_config(up)
+    # the hash the earlier lxl computed: the same recipe over the config without the keys
+    earlier = copy.deepcopy(old)
+    for k in NON_SEMANTIC_KEYS:
+        earlier.pop(k, None)
+    for k in NON_SEMANTIC_TRAINER_KEYS:
+        earlier.get("trainer", {}).pop(k, None)
+    earlier_hash = hashlib.sha1(json.dumps(earlier, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    assert config_hash(cfg) == earlier_hash
+    # an assistance is a different model, so a different hash
+    assert config_hash(compose(["experiment=smoke", "paths.output_dir=x", f"view_transform={vt}",
+                                "assist=occupancy"])) != earlier_hash

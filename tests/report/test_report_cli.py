@@ -38,8 +38,9 @@ def _tags(preset, dataset="vod", synthetic=True, sweep="ablation"):
             "config_hash": "0" * 16, "kind": "train", "valid_box_filter": True}
 
 
-def _fake_run(tracker, vt, seed, eaa_car, roi_map, status="FINISHED", extra=None, preset="small", params=None):
-    tracker.start(f"{vt}-{seed}", tags=_tags(preset))
+def _fake_run(tracker, vt, seed, eaa_car, roi_map, status="FINISHED", extra=None, preset="small", params=None,
+              sweep="ablation"):
+    tracker.start(f"{vt}-{seed}", tags=_tags(preset, sweep=sweep))
     tracker.log_params({"view_transform": vt, "seed": seed, **VOD_DATA, **(params or {})})
     m = {"final/entire_area/Car_3d": eaa_car, "final/entire_area/Pedestrian_3d": 10.0,
          "final/entire_area/Cyclist_3d": 20.0, "final/entire_area/mAP_3d": (eaa_car + 30.0) / 3,
@@ -362,7 +363,7 @@ def test_a_table_that_is_not_the_paper_s_has_no_paper_column_and_other_detectors
     out = tmp_path / "sweep"
     t = _tracker(out, "lifts")
     for seed, car in ((0, 10.0), (1, 12.0)):
-        _fake_run(t, "oft", seed, car, 40.0, params={"choice/sweep_row": "oft"})
+        _fake_run(t, "oft", seed, car, 40.0, params={"choice/sweep_row": "oft"}, sweep="lifts")
     report = tmp_path / "reports" / "lifts.md"
     assert report_main([str(LIFTS_SWEEP), "--output", str(out), "--report", str(report), "--preset", "small"]) == 0
     text = report.read_text()
@@ -389,6 +390,10 @@ def test_a_table_that_is_not_the_paper_s_has_no_paper_column_and_other_detectors
     ("{detector: X, row: oft, dataset: VoD, metric: mAP, entire_area: high, roi: 2}",
      "other_detectors[0].entire_area: expected a number"),
     ("{detector: X, row: oft, dataset: VoD, entire_area: 1, roi: 2}", "other_detectors[0].metric: expected a value"),
+    ("{detector: X, row: oft, dataset: VoD, metric: mAP, entire_area: 1, roi_area: 2}",
+     "other_detectors[0].roi: expected a value"),
+    ("{detector: X, row: oft, dataset: VoD, metric: mAP, entire_area: 1, roi: 2, source: y}",
+     "other_detectors[0].source: expected one of detector"),
 ])
 def test_a_bad_other_detectors_entry_is_one_line_naming_it(tmp_path, entry, needle):
     from lxl.harness.sweep_file import SweepFileError

@@ -323,3 +323,24 @@ def test_training_on_frames_with_no_or_one_occupied_cell_is_finite(occupied):
     occ = net(cells)
     assert occ.shape == (1, 5, 5, 5) and bool(torch.isfinite(occ).all())
     assert int((occ > 0).sum()) == occupied
+
+
+@pytest.mark.parametrize("radius", [0, 1])
+def test_the_dense_masked_form_is_the_sparse_net_in_eval_mode(radius):
+    """``dense_masked`` (the ONNX export's form: fixed shapes) gives the sparse convs' numbers with BatchNorm's
+    running statistics, and refuses training mode (whose statistics it would take over the whole frustum)."""
+    cells = _random_cells()
+    torch.manual_seed(0)
+    net = FrustumOccupancyNet(4, 8, 3, 0.01, mask_radius=radius).double()
+    for m in net.modules():  # non-trivial running statistics
+        if isinstance(m, torch.nn.BatchNorm3d):
+            m.running_mean.uniform_(-0.3, 0.3)
+            m.running_var.uniform_(0.5, 2.0)
+    net.eval()
+    sparse = net(cells)
+    net.dense_masked = True
+    dense = net(cells)
+    torch.testing.assert_close(dense, sparse, rtol=1e-10, atol=1e-12)
+    assert float(sparse.abs().sum()) > 0 and float(dense[~_dilated_by_hand(cells, radius)].abs().max()) == 0
+    with pytest.raises(RuntimeError, match="eval-mode form"):
+        net.train()(cells)
