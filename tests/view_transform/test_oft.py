@@ -28,14 +28,15 @@ def test_integral_images_equal_explicit_box_means_in_values_and_gradients():
     a = fast.lift(inp)
     b = lit.lift(inp)
     assert a.shape == (2, 3, grid.nz, grid.ny, grid.nx)
-    assert float((a - b).abs().max()) <= 1e-10 * float(b.detach().abs().max())
+    assert float((a - b).detach().abs().max()) <= 1e-10  # fp64, absolute (the features are O(1))
+    assert float(b.detach().abs().max()) > 0.1
     filled = (b.detach().abs().sum(1) > 0).float().mean()
     assert 0.2 < float(filled) < 1.0  # the camera sees part of the grid, and only part
     g = torch.randn_like(a)
     ga = torch.autograd.grad(a, inp.image_feats, g)
     gb = torch.autograd.grad(b, inp.image_feats, g)
     for x, y in zip(ga, gb):
-        assert float((x - y).abs().max()) <= 1e-10 * max(1.0, float(y.abs().max()))
+        assert float((x - y).abs().max()) <= 1e-10 and float(y.abs().max()) > 0
 
 
 def test_the_box_of_a_voxel_is_its_projected_cell():
