@@ -65,8 +65,8 @@ class Curve:
     @property
     def partial_last_epoch(self) -> bool:
         """Whether ``trainer.max_steps`` stopped the run inside its last validated epoch."""
-        s = self.steps
-        return s is not None and s[-1] < self.epochs[-1] * int(self.steps_per_epoch)
+        return (self.steps_per_epoch is not None and self.final_step is not None
+                and self.final_step < self.epochs[-1] * self.steps_per_epoch)
 
     def as_dict(self) -> dict:
         return {"row": self.row, "seed": self.seed, "run": self.run_id, "metric": self.metric,
@@ -123,7 +123,10 @@ def _final_metrics(record: ReportRun) -> dict | None:
 
 def final_step(record: ReportRun) -> int | None:
     """The run's last optimiser step (``final_metrics.json``'s ``steps``; None when it does not tell)."""
-    final = _final_metrics(record)
+    return _final_step_of(_final_metrics(record))
+
+
+def _final_step_of(final: dict | None) -> int | None:
     try:
         return None if final is None else int(final["steps"])
     except (KeyError, TypeError, ValueError):
@@ -135,7 +138,10 @@ def steps_per_epoch(record: ReportRun) -> int | None:
     since the trainer records it), else ``steps`` / ``epochs`` when every epoch was whole: ``steps`` a multiple of
     ``epochs`` and below ``trainer.max_steps`` (a run stopped by ``max_steps`` may end inside an epoch). None when
     the file is missing or does not tell."""
-    final = _final_metrics(record)
+    return _steps_per_epoch_of(_final_metrics(record), record)
+
+
+def _steps_per_epoch_of(final: dict | None, record: ReportRun) -> int | None:
     if final is None:
         return None
     if final.get("steps_per_epoch") is not None:
@@ -177,8 +183,9 @@ def collect_curves(records: Sequence[ReportRun], protocol: str, history: History
         if len(latest) < 2:
             continue
         epochs = tuple(sorted(latest))
+        final = _final_metrics(r)  # read once for both step counts
         curves.append(Curve(r.row, r.seed, r.run_id, metric, epochs, tuple(latest[e][1] for e in epochs),
-                            steps_per_epoch(r), final_step(r)))
+                            _steps_per_epoch_of(final, r), _final_step_of(final)))
     rank = {row: i for i, row in enumerate(row_order)}
     return sorted(curves, key=lambda c: (rank.get(c.row, len(rank)), c.row, c.seed))
 
