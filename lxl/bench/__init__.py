@@ -40,7 +40,7 @@ Protocol (also written into the output):
   MB on a 2-vCPU VM), which weighs on memory-bound ops (the lifts, in both implementations, and the height
   compression's 0.4 GB input at the paper config). The matmul / conv throughput is measured in such a process too.
 * Precision check (``--ap-steps``; skipped with ``--quick`` or when bf16 is unsupported): the ``small`` preset
-  trained in fp32 (400 steps) on the train split of a dedicated synthetic set (450 frames, >= 200 valid GT objects
+  trained in fp32 (800 steps) on the train split of a dedicated synthetic set (450 frames, >= 200 valid GT objects
   of every class in the protocol's primary region, so that the official AP is not capped by the low-GT-count
   quantisation), then evaluated on it with the same weights in fp32 and under bf16 autocast; the AP of every
   region with >= 200 GT per class and the detections' agreement are judged against the explicit

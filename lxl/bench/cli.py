@@ -23,7 +23,7 @@ from lxl.bench.lift import bench_lss_pooling, bench_view_transform, plugin_names
 from lxl.bench.machine import bf16_supported, machine_info, mem_available_bytes
 from lxl.bench.model import bench_model
 from lxl.bench.onnx import bench_onnx
-from lxl.bench.precision import autocast_ap_check
+from lxl.bench.precision import PRECISION_CHECK_STEPS, autocast_ap_check
 from lxl.bench.render import markdown, onnx_protocol, protocol
 from lxl.bench.targets import default_thresholds_path, load_thresholds, targets
 from lxl.bench.train import bench_train_step
@@ -48,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=True,
                     help="run the whole model in channels_last memory format")
     ap.add_argument("--skip", default="", help="comma list of sections to skip: vt,lss,model,ap")
-    ap.add_argument("--ap-steps", type=int, default=400, help="training steps of the bf16-vs-fp32 AP check")
+    ap.add_argument("--ap-steps", type=int, default=PRECISION_CHECK_STEPS,
+                    help="training steps of the bf16-vs-fp32 AP check")
     ap.add_argument("--bootstrap", action="store_true",
                     help="also time lxl-report's paired bootstrap of an 8-row x 3-seed table (300 frames, 1000 "
                          "resamples, 2 regions; lxl.bench.bootstrap), resampling sequences and frames")

@@ -50,10 +50,17 @@ class PrecisionTolerance:
 PRECISION_CHECK_DATA = {"frames": 600, "seed": 1, "image_size": (484, 304)}
 
 
-# The model the check was calibrated on (the small preset before issue 13's changes): the 0.64 m BEV (0.32 m
-# pillars, SECOND-FPN at stride 2) and C_I = 32 / C_P = 96. The preset's 0.40 m grid doubles the check's training
-# time, and with the preset's C_I = C_P = 48 (on the 0.64 m grid) the check measured 0.65 AP points between fp32
-# and bf16, above its 0.5 tolerance: that model needs the tolerance recalibrated before the check can judge it.
+# The model the check judges: the small preset on a coarser grid, 0.64 m BEV cells (0.32 m pillars, SECOND-FPN at
+# stride 2) and C_I = 32 / C_P = 96, which trains in half the time of the preset's 0.40 m grid; with the preset's
+# C_I = C_P = 48 the check measured 0.65 AP points between fp32 and bf16, above its 0.5 tolerance. Recalibrated on
+# the small preset's 25.6 m range (64 x 64 BEV) on a 2-core AVX512-BF16 EPYC, one thread, seed 0 throughout: 400
+# steps at lr 2e-3 fit it to 6.0 mAP_3d with bf16 1.70 points off (a model this weak does not resolve 0.5 points);
+# 800 steps to 12.2 mAP_3d with bf16 0.29 points off (lr 4e-3: 8.6 and 0.81). The verdict is fragile: the same
+# 800 steps on two threads (other reductions, other weights) gave 14.7 mAP_3d and bf16 4.6 points off on Car 3-D AP
+# alone (Car mAP_3d 7.0 vs 11.6), with 98.6 % of the fp32 detections matched by bf16 at a mean centre shift of 1.6 mm
+# and every other class within 0.25: a weak model's car boxes sit at the 0.5 IoU threshold, where such shifts flip
+# matches. Read a failed check's per-class APs and detection agreement before concluding bf16 costs AP.
+PRECISION_CHECK_STEPS = 800
 SMALL_COARSE_GRID = ["grid.pillar_size=[0.32,0.32]", "grid.bev_stride=2", "radar.fpn.upsample_strides=[1,2,4]",
                      "radar.fpn.out_channels=[32,32,32]", "image.channels=32"]
 
@@ -175,8 +182,8 @@ def compare_precisions(model, cfg, evalset, tolerance: PrecisionTolerance, dtype
     return out
 
 
-def autocast_ap_check(data_dir: Path, tolerance: PrecisionTolerance, steps: int = 400, preset: str = "small",
-                      dtype: torch.dtype = torch.bfloat16, device: str = "cpu",
+def autocast_ap_check(data_dir: Path, tolerance: PrecisionTolerance, steps: int = PRECISION_CHECK_STEPS,
+                      preset: str = "small", dtype: torch.dtype = torch.bfloat16, device: str = "cpu",
                       perturb_low: Callable[[torch.Tensor], torch.Tensor] | None = None, log=None,
                       **data) -> dict:
     """Train ``preset`` for ``steps`` fp32 steps on the precision check's synthetic set (``PRECISION_CHECK_DATA``,
@@ -184,9 +191,8 @@ def autocast_ap_check(data_dir: Path, tolerance: PrecisionTolerance, steps: int 
 
     The evaluation set is the training split itself (the model is briefly fit to it, so its AP is clearly
     non-zero) and holds >= ``tolerance.min_gt_per_class`` valid GT objects per class in the primary region, so that
-    the AP resolves small differences. About 8 min on one thread of a shared 2-core VM (data 1 min, training 5.5,
-    the two evaluations 2); with it, bf16 stayed within 0.26 AP points of fp32 and 5% noise on the bf16 path's BEV
-    features moved the AP by 1.4 points.
+    the AP resolves small differences. About 3 min on one thread of a 2-core AVX512-BF16 EPYC (data, 800 training
+    steps in 110 s, the two evaluations); see ``PRECISION_CHECK_STEPS`` for what it measured.
     """
     cfg = precision_check_config(data_dir, preset, **data)
     model, evalset, train_s = train_for_precision_check(cfg, steps, device, log=log)

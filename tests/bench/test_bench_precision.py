@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from lxl.bench.precision import (
+    PRECISION_CHECK_STEPS,
     compare_precisions,
     detection_agreement,
     precision_check_config,
@@ -58,10 +59,19 @@ def test_precision_check_refuses_a_set_with_too_few_objects(tmp_path, thresholds
 
 @pytest.fixture(scope="module")
 def trained_for_precision(tmp_path_factory):
-    """The ``small`` preset trained 400 fp32 steps on the precision check's synthetic set (450 train frames)."""
-    cfg = precision_check_config(tmp_path_factory.mktemp("precision"))
-    model, evalset, _ = train_for_precision_check(cfg, steps=400)
-    return model, cfg, evalset
+    """The ``small`` preset trained ``PRECISION_CHECK_STEPS`` (800) fp32 steps on the precision check's synthetic set
+    (450 train frames), on one thread as the check was calibrated (``PRECISION_CHECK_STEPS``): the thread count
+    changes the reductions' order, hence the trained weights and which near-threshold car boxes match (at 2 threads
+    the same recipe put bf16 4.6 points off on Car 3-D AP alone, with 98.6 % of the detections matched 1.6 mm
+    apart)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        cfg = precision_check_config(tmp_path_factory.mktemp("precision"))
+        model, evalset, _ = train_for_precision_check(cfg, steps=PRECISION_CHECK_STEPS)
+        yield model, cfg, evalset
+    finally:
+        torch.set_num_threads(threads)
 
 
 @pytest.mark.slow
