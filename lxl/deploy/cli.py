@@ -14,6 +14,7 @@ never overwritten.
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 from pathlib import Path
@@ -63,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if out.exists() or out.is_symlink():
             raise ConfigError("--out", "a path where no file exists (lxl-export never overwrites)", str(out))
+        if not out.parent.is_dir():  # a failed export must leave nothing behind, folders included
+            raise ConfigError("--out", "a file in an existing folder", str(out))
         try:
             import onnx  # noqa: F401
             import onnxruntime  # noqa: F401
@@ -110,29 +113,51 @@ def main(argv: list[str] | None = None) -> int:
         a, b = det.model.head.predict(got)[0], model.head.predict(ref)[0]
         same = same_detections(a, b)["same_detections"]  # matched per label: equal scores may leave NMS in any order
         check = (f"frame {batch.frame_ids[0]}: max relative difference onnxruntime vs torch {err:.2e} (tolerance "
-                 f"{args.tolerance:.0e}), detections {len(a.scores)} vs {len(b.scores)} "
+                 f"{args.tolerance:.3g}), detections {len(a.scores)} vs {len(b.scores)} "
                  f"({'same' if same else 'DIFFERENT'})")
         if not (err <= args.tolerance and same):
             print(f"lxl-export: error: the exported graph does not match torch, nothing written to {out}: {check}",
                   file=sys.stderr, flush=True)
             return 1
         try:
-            os.link(unchecked, out)  # fails if --out appeared meanwhile: never overwrite
+            _place(unchecked, out)
         except FileExistsError:
             print(f"lxl-export: error: --out: {out} appeared while exporting; nothing overwritten", file=sys.stderr,
                   flush=True)
             return 2
-        except OSError:  # a file system without hard links (FAT, some network mounts): rename, after one more check
-            if out.exists() or out.is_symlink():
-                print(f"lxl-export: error: --out: {out} appeared while exporting; nothing overwritten",
-                      file=sys.stderr, flush=True)
-                return 2
-            os.replace(unchecked, out)
         print(f"lxl-export: wrote {out} ({out.stat().st_size / 1e6:.1f} MB; inputs {', '.join(spec.inputs)}; "
               f"image {spec.image_shape}); {check}", flush=True)
         return 0
+    except OSError as e:  # writing the graph or placing it (permissions, a full disk): one line, nothing left
+        print(f"lxl-export: error: --out: {out}: could not write ({e.strerror or e})", file=sys.stderr, flush=True)
+        return 2
     finally:
         unchecked.unlink(missing_ok=True)
+
+
+# os.link's errors that mean "this file system has no hard links" (FAT, some network mounts), not "it failed"
+_NO_HARD_LINKS = {errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS, errno.EMLINK}
+
+
+def _place(checked: Path, out: Path) -> None:
+    """Give ``checked`` the name ``out``, never over an existing file (FileExistsError if ``out`` exists): a hard link
+    where the file system has them, else ``out`` is claimed first (created exclusively, empty) and the checked file
+    renamed over the claim, which no other writer can then hold."""
+    try:
+        os.link(checked, out)
+        return
+    except FileExistsError:
+        raise
+    except OSError as e:
+        if e.errno not in _NO_HARD_LINKS:
+            raise
+    fd = os.open(out, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)  # FileExistsError if it appeared meanwhile
+    os.close(fd)
+    try:
+        os.replace(checked, out)
+    except BaseException:
+        out.unlink(missing_ok=True)  # our empty claim, never another writer's file
+        raise
 
 
 if __name__ == "__main__":

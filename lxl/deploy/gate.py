@@ -169,7 +169,8 @@ def write_gate_file(path: Path, lxl: Path, lxl_r: Path, choice: Choice, chosen_o
     from lxl.io import write_json_atomic
 
     # the checkpoints' paths relative to the gate file's folder, so a moved or copied results tree keeps working
-    # (an absolute path where no relative one exists, e.g. another drive)
+    # (an absolute path where no relative one exists, e.g. another drive), and their absolute paths, which
+    # read_gate_file falls back to when only the gate file's folder was moved
     def rel(p: Path) -> str:
         p, base = Path(p).resolve(), Path(path).resolve().parent
         try:
@@ -178,6 +179,8 @@ def write_gate_file(path: Path, lxl: Path, lxl_r: Path, choice: Choice, chosen_o
             return str(p)
 
     return write_json_atomic(path, {"kind": GATE_KIND, "lxl": rel(lxl), "lxl_r": rel(lxl_r),
+                                    "lxl_absolute": str(Path(lxl).resolve()),
+                                    "lxl_r_absolute": str(Path(lxl_r).resolve()),
                                     "thresholds": choice.thresholds.as_dict(), "train_score": choice.score,
                                     "train_switched": choice.switched, "chosen_on": chosen_on})
 
@@ -226,7 +229,17 @@ def read_gate_file(path: Path) -> dict:
     if not isinstance(d, dict) or d.get("kind") != GATE_KIND or not {"lxl", "lxl_r", "thresholds"} <= set(d):
         raise ConfigError("checkpoint", "a gate file written by lxl-gate (kind, lxl, lxl_r, thresholds)", str(path))
     for k in ("lxl", "lxl_r"):  # relative paths are relative to the gate file's folder (absolute ones stay)
-        if not isinstance(d[k], str) or not d[k]:
-            raise ConfigError("checkpoint", f"a gate file whose {k!r} is a checkpoint path", f"{path}: {d[k]!r}")
-        d[k] = str((Path(path).resolve().parent / d[k]).resolve())
+        tried = []
+        for key in (k, f"{k}_absolute"):  # the absolute path: when the gate file's folder moved without the runs
+            if key not in d:
+                continue
+            if not isinstance(d[key], str) or not d[key]:
+                raise ConfigError("checkpoint", f"a gate file whose {key!r} is a checkpoint path",
+                                  f"{path}: {d[key]!r}")
+            tried.append((Path(path).resolve().parent / d[key]).resolve())
+        found = next((t for t in tried if t.is_file()), None)
+        if found is None:
+            raise ConfigError("checkpoint", f"a gate file whose {k!r} names an existing checkpoint (relative to the "
+                              "gate file's folder, or absolute)", f"{path}: {' or '.join(map(str, tried))}")
+        d[k] = str(found)
     return d

@@ -83,7 +83,8 @@ def prepare_output(out: Path, identity: dict) -> bool:
         for k in IDENTITY:
             if earlier.get(k) != identity[k]:
                 raise ConfigError("output", f"the folder of a prediction with the same {k} (to resume it)",
-                                  f"{out}: made with {k}={earlier.get(k)!r}, this run has {identity[k]!r}")
+                                  f"{out}: made with {k}={earlier.get(k)!r}, this run has {identity[k]!r} "
+                                  "(pass output=DIR for a new folder)")
         return False
     out.mkdir(parents=True)
     write_json_atomic(marker, identity)

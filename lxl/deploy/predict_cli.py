@@ -15,6 +15,7 @@ is refused. Frames that cannot be read or run are named, skipped and listed at t
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -48,7 +49,8 @@ def parse(argv: list[str]) -> dict:
             raise ConfigError(key, f"{key}=... ({USAGE})", "nothing")
     if not args["output"]:  # default: a new folder in the current one, named after the input (and the split)
         name = Path(args["input"]).expanduser().resolve().name or "input"
-        args["output"] = str(Path.cwd() / f"lxl_predict_{name}{'_' + args['split'] if args['split'] else ''}")
+        split = re.sub(r"[^\w.-]", "_", args["split"]) if args["split"] else ""  # one folder, whatever the split
+        args["output"] = str(Path.cwd() / f"lxl_predict_{name}{'_' + split if split else ''}")
     args["vis"], args["progress"] = _bool("vis", args["vis"]), _bool("progress", args["progress"])
     for key, kind in (("vis_score", float), ("threads", int), ("max_frames", int)):
         if args[key] is not None:

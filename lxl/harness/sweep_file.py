@@ -67,7 +67,7 @@ def check_other_detectors(spec: DictConfig, path: Path) -> None:
         if not OmegaConf.is_dict(d):
             raise SweepFileError(f"{where}: expected a mapping with {', '.join(OTHER_DETECTOR_FIELDS)}")
         for f in OTHER_DETECTOR_FIELDS:
-            if d.get(f) is None:
+            if d.get(f) is None or (isinstance(d.get(f), str) and not d.get(f).strip()):
                 raise SweepFileError(f"{where}.{f}: expected a value")
         for k in d:
             if k not in (*OTHER_DETECTOR_FIELDS, "note"):
@@ -76,8 +76,8 @@ def check_other_detectors(spec: DictConfig, path: Path) -> None:
             raise SweepFileError(f"{where}.row: expected a key of table.rows ({', '.join(sorted(keys))}); "
                                  f"got {d.row!r}")
         for f in ("entire_area", "roi"):
-            if isinstance(d[f], bool) or not isinstance(d[f], (int, float)):
-                raise SweepFileError(f"{where}.{f}: expected a number (AP in percent); got {d[f]!r}")
+            if isinstance(d[f], bool) or not isinstance(d[f], (int, float)) or not 0 <= d[f] <= 100:  # NaN fails
+                raise SweepFileError(f"{where}.{f}: expected a number (AP in percent, 0 to 100); got {d[f]!r}")
 
 
 def table_rows(spec: DictConfig, path: str | Path = "the sweep file") -> dict[str, list[str]]:

@@ -212,6 +212,8 @@ def test_a_gate_file_reads_relative_and_absolute_checkpoint_paths_and_refuses_ot
     from lxl.deploy.gate import GATE_KIND, read_gate_file
 
     (tmp_path / "runs").mkdir()
+    for name in ("a.pt", "b.pt"):
+        (tmp_path / "runs" / name).write_bytes(b"")
     gate = tmp_path / "out" / "s0" / "gate.json"
     gate.parent.mkdir(parents=True)
     base = {"kind": GATE_KIND, "thresholds": {}}
@@ -219,6 +221,19 @@ def test_a_gate_file_reads_relative_and_absolute_checkpoint_paths_and_refuses_ot
     d = read_gate_file(gate)
     assert d["lxl"] == str((tmp_path / "runs" / "a.pt").resolve())  # relative to the gate file's folder
     assert d["lxl_r"] == str((tmp_path / "runs" / "b.pt").resolve())  # an earlier file's absolute path
+    # the gate's folder moved without the runs: the relative path misses, the absolute one it also records holds
+    moved = tmp_path / "elsewhere" / "a" / "b" / "gate.json"  # ../../runs is elsewhere/runs from here
+    moved.parent.mkdir(parents=True)
+    moved.write_text(json.dumps({**base, "lxl": "../../runs/a.pt", "lxl_absolute": str(tmp_path / "runs" / "a.pt"),
+                                 "lxl_r": "../../runs/b.pt"}))
+    with pytest.raises(ConfigError, match="'lxl_r' names an existing checkpoint") as e:
+        read_gate_file(moved)  # lxl_r has no absolute path to fall back to
+    assert "\n" not in str(e.value) and str(moved) in str(e.value)
+    moved.write_text(json.dumps({**base, "lxl": "../../runs/a.pt", "lxl_absolute": str(tmp_path / "runs" / "a.pt"),
+                                 "lxl_r": "../../runs/b.pt", "lxl_r_absolute": str(tmp_path / "runs" / "b.pt")}))
+    d = read_gate_file(moved)
+    assert d["lxl"] == str((tmp_path / "runs" / "a.pt").resolve())
+    assert d["lxl_r"] == str((tmp_path / "runs" / "b.pt").resolve())
     gate.write_text(json.dumps({**base, "lxl": 3, "lxl_r": "b.pt"}))
     with pytest.raises(ConfigError, match="'lxl' is a checkpoint path") as e:
         read_gate_file(gate)

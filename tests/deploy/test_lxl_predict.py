@@ -291,3 +291,13 @@ def test_the_real_tj4d_sample_without_labels(real_tj4d, tmp_path, capsys, monkey
     files = sorted((work / "lxl_predict_rec" / PRED_DIR).glob("*.txt"))
     assert [p.stem for p in files] == ids
     assert sum(len(p.read_text().splitlines()) for p in files) > 0
+
+
+def test_the_default_output_is_one_new_folder_in_the_current_one_whatever_the_split(tmp_path, monkeypatch):
+    from lxl.deploy.predict_cli import parse
+
+    monkeypatch.chdir(tmp_path)
+    args = parse(["checkpoint=m.onnx", f"input={tmp_path / 'drive_03'}", "split=night/val"])
+    assert args["output"] == str(tmp_path / "lxl_predict_drive_03_night_val")
+    assert parse(["checkpoint=m.onnx", "input=rec"])["output"] == str(tmp_path / "lxl_predict_rec")
+    assert parse(["checkpoint=m.onnx", "input=rec", "output=mine"])["output"] == "mine"
