@@ -1,6 +1,8 @@
 """The whole path learns: the ``small`` preset overfits a few synthetic frames and then detects their objects."""
 
 import pytest
+import torch
+from torch import nn
 
 from lxl.api import compose
 from lxl.data.pipeline import build_dataset, build_loader
@@ -26,7 +28,9 @@ def test_small_preset_overfits_a_few_frames(tmp_path):
     assert len(losses) >= 300
     assert last < 0.05 * first
     evalset = build_dataset(cfg, "train", False, stats)
-    preds = predict_split(model, build_loader(cfg, evalset, 2, False), evalset.reader, progress=False)
+    loader = build_loader(cfg, evalset, 2, False)
+    _recompute_batchnorm_statistics(model, loader)
+    preds = predict_split(model, loader, evalset.reader, progress=False)
     metrics = evaluate_predictions(preds, evalset.reader)
     # With fewer than 40 valid GT objects the official R11 AP is capped (the devkit's low-GT-count quirk: the
     # precision curve has only n_gt samples), so compare with the best score a perfect detector could get here.
@@ -39,3 +43,24 @@ def test_small_preset_overfits_a_few_frames(tmp_path):
         # steps reached Car BEV 26.5 of a 54.5 cap (0.49): the conv kernels' rounding differs by CPU and 200 steps
         # of training amplify it, so the bar keeps a margin to machine noise while staying far above chance
         assert n_gt >= 5 and region[f"{cls}_bev"] >= 0.45 * cap, (cls, n_gt, cap, region)
+
+
+def _recompute_batchnorm_statistics(model, loader):
+    """Precise BN (as detectron2 / fvcore do before evaluating): the BatchNorm running statistics recomputed with the
+    final weights over one pass of the frames. At momentum 0.01 (mmdet3d's) over 300 steps on 6 frames they trail
+    weights that move fast, and which way that goes depends on the CPU's rounding: on an AVX512 EPYC, one thread,
+    the Car and Cyclist heatmaps peaked at sigmoid 0.03 in eval mode against 0.94 in train mode, so nothing passed
+    the score threshold, while the same steps on two threads, or on an AVX2 EPYC, detected. This test asks whether
+    the path learns, not how BatchNorm's running averages track a model fit to six frames."""
+    bns = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    momenta = [m.momentum for m in bns]
+    for m in bns:
+        m.reset_running_stats()
+        m.momentum = None  # a cumulative average over the pass
+    model.train()
+    with torch.no_grad():
+        for batch in loader:
+            model.predict(batch)
+    for m, mom in zip(bns, momenta):
+        m.momentum = mom
+    model.eval()

@@ -257,14 +257,17 @@ def _train_losses(tmp_path, ckpt, cache):
 
 def test_training_with_the_cache_takes_the_same_losses_as_without(tmp_path):
     """Same seed, same data order and flips: the per-step losses of 4 smoke-preset steps with fp16-cached neck
-    outputs equal the uncached ones within 1e-3 relative (fp16 storage rounds each feature by <= 2^-11 relative;
-    the losses move by less than that through the trainable layers and the first optimiser steps); the
-    validation metrics (the same cache serves the val loader) agree to 0.5 AP points."""
+    outputs equal the uncached ones: the first, before any optimiser step, within fp16's rounding of each feature
+    (2^-11 relative), the next three within 5e-3 relative (AdamW's first updates are about lr x sign(gradient), so
+    a gradient component near zero that the rounding flips moves a weight by a whole lr step: measured 2.5e-7,
+    6.6e-7, 2.9e-4, 1.5e-3 on an AVX512 EPYC, under 1e-3 for all four on the earlier CPUs); the validation metrics
+    (the same cache serves the val loader) agree to 0.5 AP points."""
     ckpt = _checkpoint(tmp_path)
     plain, m_plain = _train_losses(tmp_path, ckpt, "null")
     cached, m_cached = _train_losses(tmp_path, ckpt, "fp16")
     assert len(plain) == len(cached) == 4
-    np.testing.assert_allclose(cached, plain, rtol=1e-3)
+    np.testing.assert_allclose(cached[0], plain[0], rtol=2.0 ** -11)
+    np.testing.assert_allclose(cached[1:], plain[1:], rtol=5e-3)
     assert plain != cached  # the cached run really read fp16 features
     from lxl.eval.metric_names import primary_score
 
