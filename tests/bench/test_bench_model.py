@@ -22,7 +22,10 @@ def test_model_sections(smoke_bench, key):
     assert MODEL_KEYS <= set(fp32)
     assert fp32["latency_ms"] > 0 and math.isclose(fp32["fps"], 1e3 / fp32["latency_ms"], rel_tol=1e-2)
     assert fp32["gflops"] > 0 and fp32["floor_ms"] > 0
-    assert math.isclose(fp32["floor_ratio"], fp32["latency_ms"] / fp32["floor_ms"], rel_tol=1e-2)
+    # floor_ratio is of the unrounded floor; floor_ms is rounded to 0.01 ms, which is > 1 % of a smoke model's floor
+    # on a fast CPU (LXL-R's is about 1 ms), so the tolerance carries that rounding too
+    assert math.isclose(fp32["floor_ratio"], fp32["latency_ms"] / fp32["floor_ms"],
+                        rel_tol=1e-2 + 0.005 / fp32["floor_ms"])
     rows = fp32["modules"]
     expected = {"voxelisation", "radar branch", "head", "decode+NMS"}
     if key != "lxl_r":
