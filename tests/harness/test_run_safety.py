@@ -162,7 +162,9 @@ def test_sigterm_stops_cleanly_and_resume_continues_exactly(tmp_path, smoke_data
     while not last.exists() and time.time() < deadline:  # the end of epoch 1 (5 steps) writes last.pt
         assert proc.poll() is None, "the run ended before it could be stopped"
         time.sleep(0.05)
-    time.sleep(0.5)  # into epoch 2
+    # stopped at once: epoch 2's five smoke steps took under 0.5 s on an AVX512 EPYC, so a pause here let the run
+    # finish its last epoch before the signal; stopped between step 5 and 10 (a step inside epoch 2 where the
+    # machine is slow enough, the end of epoch 1 otherwise), the resumed run must end with the reference's weights
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, stderr[-2000:]
