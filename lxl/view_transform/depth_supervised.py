@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import torch
 
+from lxl.view_transform.assist import depth_supervision_loss
 from lxl.view_transform.base import (
     DEPTH,
     IMAGE_FEATS,
@@ -73,18 +74,14 @@ class DepthSupervised(ViewTransform):
         self.compress = HeightCompression(in_channels, grid.nz, out_channels, num_convs, first_kernel=compress_kernel)
         self.depth_loss_weight = float(depth_loss_weight)
 
-    def depth_targets(self, inp: ViewTransformInput):
-        """Per level ``(depth, one_hot, valid)`` of :func:`radar_depth_targets` (no gradient)."""
+    def depth_loss(self, inp: ViewTransformInput) -> torch.Tensor:
+        """Weighted mean over levels of :func:`depth_bce` on ``inp.depth`` against the radar's depth targets (the
+        ``depth_supervision`` assistance's loss, :func:`~lxl.view_transform.assist.depth_supervision_loss`); a
+        scalar."""
         if inp.radar_points is None or inp.radar_points_mask is None:
             raise ValueError(f"view transform {self.name!r}: ViewTransformInput.radar_points and radar_points_mask "
                              "are required (the depth targets come from the radar)")
-        with torch.no_grad():
-            return radar_depth_targets(inp.radar_points, inp.radar_points_mask, inp.img_T_radar, inp.image_shape,
-                                       self.strides, self.grid)
-
-    def depth_loss(self, inp: ViewTransformInput) -> torch.Tensor:
-        """Weighted mean over levels of :func:`depth_bce` on ``inp.depth``; a scalar."""
-        return radar_depth_loss(inp.depth, self.depth_targets(inp), self.depth_loss_weight)
+        return depth_supervision_loss(inp, inp.depth, self.strides, self.grid, self.depth_loss_weight)
 
     def forward(self, inp: ViewTransformInput) -> ViewTransformOutput:
         # the loss needs the radar points; inference without them (the exported graph) has no loss to compute
