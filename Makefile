@@ -19,7 +19,7 @@ EVIDENCE_DATA ?= data/synth_vod_1300f_1936x1216_24.0m_s0
 EVIDENCE_SEEDS ?= 5
 EVIDENCE_OUT ?= outputs/ablation_evidence
 
-.PHONY: demo ablation test lint ui-screenshot clean-venv
+.PHONY: demo ablation test lint ui-screenshot gpu-check clean-venv
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -56,6 +56,13 @@ test: $(STAMP)
 # The README's MLflow UI screenshot: the lxl-rows view of the main job's store, rendered in headless Chromium.
 ui-screenshot: $(STAMP)
 	$(BIN)/python -m lxl.track.browser --store sqlite:///$(CURDIR)/outputs/mlflow.db --experiment ablation --view lxl-rows --out docs/mlflow_ui.png
+
+# The GPU check (docs/performance.md §8; at most 8 minutes): the tests marked gpu, then lxl-bench at the paper
+# preset on CUDA, into a new outputs/gpu_check-<UTC time>/. It runs with the Python that has torch with CUDA
+# (GPU_PY), not the CPU .venv, and lxl from this checkout; GPU_REPORT=1 also writes reports/bench_gpu.json / .md.
+GPU_PY ?= python3
+gpu-check:
+	PYTHONPATH=$(CURDIR) $(GPU_PY) -m lxl.bench.gpu_check $(if $(filter 1,$(GPU_REPORT)),--report reports)
 
 lint: $(STAMP)
 	$(BIN)/ruff check lxl tests

@@ -5,6 +5,9 @@ targets:
   lift_speedup_min: 10.0         # lxl_occupancy lift, fast vs literal forward: at least this speed-up
   lss_pooling_speedup_min: 20.0  # lss_splat pooling, ranks + embedding_bag vs materialise-then-scatter
   floor_ratio_max: 1.5           # whole LXL, fp32: latency / compute floor at most this
+  cuda_lxl_fps_min: 30.0         # LXL at the paper preset on one GPU (--device cuda; best precision): 5x the paper's
+                                 # 6.1 FPS on a V100; the goal is set for one H100
+  cuda_lxl_r_fps_min: 200.0      # LXL-R likewise
 
 precision:                       # the bf16-vs-fp32 AP check (lxl.bench.precision.PrecisionTolerance)
   max_ap_diff: 0.5               # |AP fp32 - AP bf16| (points) of any class / metric of a compared region

@@ -457,6 +457,60 @@ def _cast(inp, dtype, device=None):
         true_depth=None if inp.true_depth is None else tuple(c(t) for t in inp.true_depth))
 
 
+def _rel_err(got: torch.Tensor, ref: torch.Tensor) -> float:
+    """||got - ref|| / ||ref|| in float64 (0 when both are 0)."""
+    got, ref = got.detach().double().cpu(), ref.detach().double().cpu()
+    den = float(ref.norm())
+    return float((got - ref).norm()) / den if den > 0 else float((got - ref).norm())
+
+
+def compare_devices(overrides, device: str | torch.device, batch_size: int = 2, seed: int = 0,
+                    train: bool = False, perturb=None) -> dict:
+    """The detector of ``overrides`` (e.g. ``["experiment=smoke", "view_transform=sampling"]``) on the CPU and on
+    ``device`` with the same weights and the same batch: every loss term and every parameter's gradient of one
+    backward pass, compared.
+
+    Args:
+        train: training mode (BatchNorm on batch statistics); eval mode by default, where the two devices compute
+            the same function and differ by float rounding only.
+        perturb: called with the ``device`` copy before it runs (tests of this comparison).
+
+    Returns:
+        ``{"loss": largest relative error of a loss term, "grad": largest relative error (L2) of a parameter's
+        gradient among those with a non-negligible gradient (norm > 1e-6 of the largest), "grad_total": relative
+        error of all gradients as one vector, "terms": loss terms compared, "params": gradients compared,
+        "worst_param": the name of the parameter with the largest error}``.
+    """
+    from lxl.api import build_model, compose
+
+    cfg = compose(list(overrides))
+    torch.manual_seed(seed)
+    ref = build_model(cfg).train(train)
+    other = copy.deepcopy(ref).to(device)
+    if perturb is not None:
+        perturb(other)
+    batch = make_batch(cfg, batch_size=batch_size, seed=seed)
+    results = []
+    for model, b in ((ref, batch), (other, batch.to(device))):
+        torch.manual_seed(seed)  # a draw of the model (a BEV flip in training) is the same draw on both
+        losses = model.loss(b)
+        losses["loss"].backward()
+        grads = {n: p.grad.detach().double().cpu() for n, p in model.named_parameters() if p.grad is not None}
+        results.append(({k: v.detach() for k, v in losses.items()}, grads))
+    (loss_a, grad_a), (loss_b, grad_b) = results
+    if set(loss_a) != set(loss_b) or set(grad_a) != set(grad_b):
+        raise AssertionError(f"the devices computed different terms: {sorted(set(loss_a) ^ set(loss_b))} / "
+                             f"{sorted(set(grad_a) ^ set(grad_b))}")
+    loss_err = max(_rel_err(loss_b[k], loss_a[k]) for k in loss_a)
+    biggest = max(float(g.norm()) for g in grad_a.values())
+    errs = {n: _rel_err(grad_b[n], g) for n, g in grad_a.items() if float(g.norm()) > 1e-6 * biggest}
+    worst = max(errs, key=errs.get)
+    total = _rel_err(torch.cat([grad_b[n].flatten() for n in grad_a]),
+                     torch.cat([g.flatten() for g in grad_a.values()]))
+    return {"loss": loss_err, "grad": errs[worst], "grad_total": total, "terms": len(loss_a), "params": len(errs),
+            "worst_param": worst}
+
+
 def import_graph(package: str = "lxl") -> dict[str, set[str]]:
     """``{module: modules of ``package`` it imports}`` for every module of an installed package, read from the
     source (AST) with every import statement counted, function-local ones included (a lazy import that closes a
@@ -537,9 +591,9 @@ def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return sorted(found)
 
 
-__all__ = ["HandRig", "check_view_transform", "config_image_size", "dataset_calibration", "hand_rig", "import_cycles",
-           "import_graph", "make_batch", "make_sample", "make_view_transform_input", "plugin_config",
-           "plugin_from_yaml"]
+__all__ = ["HandRig", "check_view_transform", "compare_devices", "config_image_size", "dataset_calibration",
+           "hand_rig", "import_cycles", "import_graph", "make_batch", "make_sample", "make_view_transform_input",
+           "plugin_config", "plugin_from_yaml"]
 
 
 def kill_at_step(proc, last_checkpoint, step: int, timeout: float = 300) -> int:

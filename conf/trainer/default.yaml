@@ -20,6 +20,8 @@ checkpoint_every: 200    # steps between checkpoints (also written at the end of
 precision: fp32          # fp32 | bf16 (CPU/GPU autocast) | fp16 (GPU autocast)
 feature_cache: null      # fp16 | bf16: frozen backbone + neck outputs computed once on disk (lxl.harness.feature_cache)
 device: auto             # auto = cuda if available, else cpu
+deterministic: false     # deterministic algorithms where torch has them (an op without one warns, naming itself, in
+                         # train.log); cuDNN autotuning off; cuBLAS's fixed workspace (lxl.harness.runtime)
 progress: true
 visualise_frames: 3      # validation frames drawn as artifacts (image + BEV)
 distance_bins: [0, 25, 50, 70]   # breakdown regions of the final evaluation (null to skip)

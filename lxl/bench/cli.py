@@ -47,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
                          "LXL-R), e.g. deformable_attention,oft,radar_depth_lss")
     ap.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=True,
                     help="run the whole model in channels_last memory format")
+    ap.add_argument("--compile", default="",
+                    help="comma list of precisions (fp32,bf16) in which to also time LXL and LXL-R under "
+                         "torch.compile (inductor), with the compile time and after how many calls it pays off")
     ap.add_argument("--skip", default="", help="comma list of sections to skip: vt,lss,model,ap")
     ap.add_argument("--ap-steps", type=int, default=PRECISION_CHECK_STEPS,
                     help="training steps of the bf16-vs-fp32 AP check")
@@ -89,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     runs = ({"warmup": 1, "warmup_vt": 1, "fast": 2, "literal": 1, "model": 2} if args.quick
             else {"warmup": 2, "warmup_vt": 1, "fast": 7, "literal": 3, "model": 5})
     skip = set(filter(None, args.skip.split(",")))
+    compile_precs = [p for p in filter(None, args.compile.split(",")) if p in precisions]
 
     log = log_stderr
     log(f"lxl-bench: preset {args.preset}, {torch.get_num_threads()} threads, load {os.getloadavg()}")
@@ -121,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         for key, extra in (("lxl", ["view_transform=lxl_occupancy"]), ("lxl_r", ["model=lxl_r"]), *lifts):
             margs = {"overrides": overrides + extra, "device": args.device, "precisions": precisions,
                      "warmup": runs["warmup"], "runs": runs["model"], "machine": res["machine"],
-                     "channels_last": args.channels_last}
+                     "channels_last": args.channels_last, "compile": compile_precs if key in ("lxl", "lxl_r") else []}
             res["model"][key] = fresh(bench_model, margs, label=f"model benchmark {overrides + extra}")
             log(f"  model {key}: " + ", ".join(f"{p} {res['model'][key][p]['latency_ms']:.0f} ms "
                                                 f"(floor ratio {res['model'][key][p]['floor_ratio']:.2f})"

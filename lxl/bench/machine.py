@@ -95,6 +95,12 @@ def machine_info(device: str | torch.device, precisions: list[str], quick: bool)
         "isa": sorted(f for f in flags if f in {"avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile", "fma"}),
         "load_avg_start": [round(v, 2) for v in os.getloadavg()],
     }
+    if device.type == "cuda":
+        props = torch.cuda.get_device_properties(device)
+        info.update({"cuda_version": torch.version.cuda, "gpu_memory_gib": round(props.total_memory / 2**30, 1),
+                     "gpu_capability": f"{props.major}.{props.minor}",
+                     "tf32": {"matmul": torch.backends.cuda.matmul.allow_tf32,
+                              "cudnn": torch.backends.cudnn.allow_tf32}})
     for p in precisions:
         tp = measure_throughput(device, torch.float32 if p == "fp32" else torch.bfloat16, quick)
         suffix = "" if p == "fp32" else f"_{p}"

@@ -126,8 +126,43 @@ def _stage_modules(model) -> dict[str, nn.Module | None]:
     }
 
 
+def bench_compiled(model, batch, device: torch.device, precisions: list[str], warmup: int, runs: int,
+                   eager: dict) -> dict:
+    """``torch.compile(model.predict)`` (inductor, default mode) timed as the eager rows are: the first call (which
+    compiles; voxelisation and NMS are data-dependent and run between compiled graphs), then the median of ``runs``
+    calls after ``warmup``. ``eager``: the eager rows of the same model, which the speed-up and the pay-off (how
+    many calls the compile time takes to win back) are against."""
+    out = {}
+    for prec in precisions:
+        torch._dynamo.reset()
+        fn = torch.compile(model.predict)
+        dtype = None if prec == "fp32" else torch.bfloat16
+        with torch.inference_mode(), autocast(device, dtype):
+            sync(device)
+            t0 = time.perf_counter()
+            fn(batch)
+            sync(device)
+            first = (time.perf_counter() - t0) * 1e3
+            for _ in range(warmup):
+                fn(batch)
+            per_run = []
+            for _ in range(runs):
+                sync(device)
+                t0 = time.perf_counter()
+                fn(batch)
+                sync(device)
+                per_run.append((time.perf_counter() - t0) * 1e3)
+        med, eager_ms = statistics.median(per_run), eager[prec]["latency_ms"]
+        saved = eager_ms - med
+        out[prec] = {"latency_ms": round(med, 2), "min_ms": round(min(per_run), 2), "max_ms": round(max(per_run), 2),
+                     "fps": round(1e3 / med, 3), "first_call_ms": round(first, 1),
+                     "compile_s": round((first - med) / 1e3, 2), "speedup_vs_eager": round(eager_ms / med, 3),
+                     "payoff_calls": math.ceil((first - med) / saved) if saved > 0 else None}
+    return out
+
+
 def bench_model(overrides: list[str], device: str | torch.device, precisions: list[str], warmup: int, runs: int,
-                machine: dict, channels_last: bool) -> dict:
+                machine: dict, channels_last: bool, compile: list[str] = ()) -> dict:
     """Latency, breakdown, FLOPs, floor and peak memory of one model (run it in a fresh subprocess: the peak memory
     is the process's max-RSS growth).
 
@@ -138,6 +173,8 @@ def bench_model(overrides: list[str], device: str | torch.device, precisions: li
         runs: timed runs per precision.
         machine: :func:`lxl.bench.machine.machine_info` of this machine (the floor's conv / matmul GFLOP/s).
         channels_last: convert the 2-D convs' weights to ``torch.channels_last`` first.
+        compile: the precisions in which to also time ``torch.compile(model.predict)`` (:func:`bench_compiled`;
+            the result's ``compiled``).
     """
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -219,4 +256,6 @@ def bench_model(overrides: list[str], device: str | torch.device, precisions: li
         result["peak_mem_mb"] = round((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024, 1)
         result["peak_mem_method"] = "getrusage max-RSS growth during inference (fresh subprocess)"
     rec.remove()
+    if compile:
+        result["compiled"] = bench_compiled(model, batch, device, list(compile), warmup, runs, result)
     return result

@@ -24,7 +24,9 @@ def protocol(args, runs: dict, precisions: list[str]) -> dict:
         "warmup_model": runs["warmup"], "warmup_lift": runs["warmup_vt"] + 1, "runs_fast": runs["fast"],
         "runs_literal": runs["literal"],
         "runs_model": runs["model"], "statistic": "median (min, max)", "precisions": precisions,
-        "channels_last": args.channels_last, "radar_points_per_frame": RADAR_POINTS_PER_FRAME,
+        "channels_last": args.channels_last,
+        "compile": [p for p in str(getattr(args, "compile", "") or "").split(",") if p],
+        "radar_points_per_frame": RADAR_POINTS_PER_FRAME,
         "allocator": args.allocator,
         "malloc_env": CACHING_MALLOC_ENV if args.allocator == "caching" else {},
         "isolation": "every section (each plugin, LSS pooling, each model) runs in a fresh spawned process",
@@ -150,6 +152,11 @@ def markdown(res: dict) -> str:
                 lines.append(f"| {name} | {row['ms']:.1f} | {share:.1f}% | {row['gflop']:.2f} | "
                              f"{row['achieved_gflops']:.0f} | {row['floor_ms']:.1f} |")
             lines.append("")
+        for prec, r in (mod.get("compiled") or {}).items():
+            payoff = "never (no faster than eager)" if r["payoff_calls"] is None else f"after {r['payoff_calls']} calls"
+            lines += [f"**{title}, {prec}, torch.compile**: {r['latency_ms']:.1f} ms ({r['min_ms']:.1f}-"
+                      f"{r['max_ms']:.1f}), {r['fps']:.2f} FPS, {r['speedup_vs_eager']:.2f}x eager; first call "
+                      f"{r['first_call_ms'] / 1e3:.1f} s (compile {r['compile_s']:.1f} s), pays off {payoff}", ""]
     ap = res.get("precision_check")
     if ap:
         lines += precision_markdown(ap)

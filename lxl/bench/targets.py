@@ -16,7 +16,8 @@ from typing import get_type_hints
 from lxl.bench.precision import PrecisionTolerance
 
 #: the keys of the ``targets:`` section
-TARGET_KEYS = ("lift_speedup_min", "lss_pooling_speedup_min", "floor_ratio_max")
+TARGET_KEYS = ("lift_speedup_min", "lss_pooling_speedup_min", "floor_ratio_max", "cuda_lxl_fps_min",
+               "cuda_lxl_r_fps_min")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,6 +108,17 @@ def targets(res: dict, need: dict) -> dict:
         r = res["model"]["lxl"]["fp32"]["floor_ratio"]
         out["LXL fp32 latency / floor"] = {"value": r, "need": f"<= {need['floor_ratio_max']}",
                                            "met": r <= need["floor_ratio_max"]}
+    proto = res.get("protocol", {})
+    if proto.get("device") == "cuda" and proto.get("preset") == "paper":  # the GPU goals (make gpu-check)
+        for key, title, k in (("lxl", "LXL", "cuda_lxl_fps_min"), ("lxl_r", "LXL-R", "cuda_lxl_r_fps_min")):
+            mod = res["model"].get(key)
+            if not mod:
+                continue
+            rows = {p: mod[p] for p in proto["precisions"] if p in mod}
+            rows.update({f"{p} + torch.compile": r for p, r in (mod.get("compiled") or {}).items()})
+            best = max(rows, key=lambda p: rows[p]["fps"])
+            out[f"{title} paper preset FPS on {res['machine'].get('device', 'the GPU')} (best: {best})"] = {
+                "value": rows[best]["fps"], "need": f">= {need[k]}", "met": rows[best]["fps"] >= need[k]}
     ap = res.get("precision_check")
     if ap:
         out[f"max |AP diff| {ap['compared']} vs fp32 (points), all precision checks met"] = {

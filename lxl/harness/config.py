@@ -80,7 +80,7 @@ LATER_VIEW_TRANSFORM_OPTIONS = {
 
 #: options added after runs existed (dotted key -> the value that is the earlier behaviour): filled in on load
 #: (:func:`upgrade_stored_config`) and, at that value, left out of the config hash (:func:`config_hash`)
-LATER_OPTIONS = {"trainer.ema": None, "trainer.precise_bn": 0, "head.init": "mmdet3d"}
+LATER_OPTIONS = {"trainer.ema": None, "trainer.precise_bn": 0, "head.init": "mmdet3d", "trainer.deterministic": False}
 
 
 def _pop_later_options(c: dict) -> None:

@@ -136,15 +136,18 @@ def _from_storage(a: np.ndarray, storage: str) -> torch.Tensor:
 @torch.no_grad()
 def neck_outputs(encoder: torch.nn.Module, batch: Batch, image_mean, image_std) -> list[torch.Tensor]:
     """The frozen encoder's neck outputs of a batch, per level (B, C_neck, h_l, w_l), as the model computes them
-    (``normalize_images`` then backbone and neck; the projection to C_I is not applied)."""
+    (``normalize_images`` then backbone and neck; the projection to C_I is not applied), computed on the encoder's
+    device and returned on the CPU, where the cache stores them."""
     b, n = batch.images.shape[:2]
     if n != 1:
         raise ValueError(f"feature cache: expected one camera per frame, got {n}")
-    x = normalize_images(batch.images, batch.image_sizes, image_mean, image_std).flatten(0, 1)  # (B,1,3,H,W)->(B,3,H,W)
+    device = next(encoder.parameters()).device
+    x = normalize_images(batch.images.to(device), batch.image_sizes.to(device), image_mean, image_std)
+    x = x.flatten(0, 1)  # (B, 1, 3, H, W) -> (B, 3, H, W)
     was_training = encoder.training
     encoder.eval()
     try:
-        return [f.float() for f in encoder.neck(encoder.backbone(x))]
+        return [f.float().cpu() for f in encoder.neck(encoder.backbone(x))]
     finally:
         encoder.train(was_training)
 

@@ -48,6 +48,29 @@ def resolve_precision(name: str, device: torch.device) -> str:
     return "bf16" if native_bf16(device) else "fp32"
 
 
+#: the start of the warning torch gives for an op without a deterministic implementation (``warn_only=True``)
+NONDETERMINISTIC_WARNING = r".*does not have a deterministic implementation"
+
+
+def use_determinism(on: bool) -> None:
+    """``trainer.deterministic``: torch's deterministic algorithms where it has them, cuDNN's autotuner off and its
+    deterministic kernels on, and cuBLAS's fixed workspace (``CUBLAS_WORKSPACE_CONFIG``, read when cuBLAS starts: call
+    this before the first CUDA matmul). An op with no deterministic implementation on the device warns rather than
+    stops the run (``warn_only``); each such warning is shown once and goes to the run's log (``py.warnings``), so
+    ``train.log`` names the ops that keep a run from being bit-exact. On the CPU the ops lxl uses are deterministic
+    already (a resumed CPU run equals an uninterrupted one bit for bit); this matters on a GPU."""
+    if not on:
+        return
+    import warnings
+
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.backends.cudnn.benchmark = False
+    torch.backends.cudnn.deterministic = True
+    warnings.filterwarnings("default", message=NONDETERMINISTIC_WARNING)
+    logging.captureWarnings(True)
+
+
 class RunInterrupted(BaseException):
     """SIGINT / SIGTERM reached the run (a BaseException, like KeyboardInterrupt: no handler swallows it)."""
 
@@ -96,6 +119,7 @@ class DistInfo:
     rank: int = 0
     world: int = 1
     local_rank: int = 0
+    group: bool = False  # under torchrun: a process group (and DDP) even at world size 1
 
     @property
     def main(self) -> bool:
@@ -103,17 +127,22 @@ class DistInfo:
 
 
 def init_distributed(device_kind: str) -> DistInfo:
-    """torchrun environment -> process group (gloo on CPU, NCCL on GPU)."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1:
+    """torchrun environment -> process group (gloo on CPU, NCCL on GPU). Under torchrun (``WORLD_SIZE`` set) the
+    group is made at any world size, so that ``torchrun --nproc_per_node=1`` runs the DDP path on one device; a
+    plain command runs without one."""
+    if "WORLD_SIZE" not in os.environ:
         return DistInfo()
     if not torch_dist.is_initialized():
         torch_dist.init_process_group("nccl" if device_kind == "cuda" else "gloo")
-    return DistInfo(rank=torch_dist.get_rank(), world=world, local_rank=int(os.environ.get("LOCAL_RANK", "0")))
+    info = DistInfo(rank=torch_dist.get_rank(), world=int(os.environ["WORLD_SIZE"]),
+                    local_rank=int(os.environ.get("LOCAL_RANK", "0")), group=True)
+    if info.main:
+        log.info("torchrun: process group %s, world size %d", torch_dist.get_backend(), info.world)
+    return info
 
 
 def barrier(d: DistInfo) -> None:
-    if d.world > 1:
+    if d.group:
         torch_dist.barrier()
 
 
@@ -167,10 +196,12 @@ def run_dir_of(cfg: DictConfig) -> Path:
 
 
 def make_tracker(cfg: DictConfig, main: bool):
-    from lxl.track.mlflow import NullTracker, Tracker
+    from lxl.track.null import NullTracker
 
     if not main or not cfg.tracking.enabled:
         return NullTracker()
+    from lxl.track.mlflow import Tracker
+
     return Tracker(cfg.tracking.uri, cfg.tracking.experiment, cfg.tracking.artifact_location)
 
 

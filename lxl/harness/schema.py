@@ -213,6 +213,7 @@ class TrainerConfig:
     precision: str = MISSING
     feature_cache: str | None = MISSING
     device: str = MISSING
+    deterministic: bool = MISSING
     progress: bool = MISSING
     visualise_frames: int = MISSING
     distance_bins: list[Any] | None = MISSING  # metres

@@ -123,7 +123,7 @@ def run(cfg: DictConfig) -> dict | None:
         if stop is not None:
             stop.uninstall()
         rundir.release(run_dir)
-        if dist.world > 1 and torch_dist.is_initialized():
+        if dist.group and torch_dist.is_initialized():
             torch_dist.destroy_process_group()
 
 

@@ -43,6 +43,7 @@ from lxl.harness.runtime import (
     parameter_counts,
     pick_device,
     resolve_precision,
+    use_determinism,
     visualise,
 )
 from lxl.harness.steps import optimizer_step
@@ -136,7 +137,8 @@ class Trainer:
         self.cfg, self.run_dir, self.tracker, self.dist = cfg, run_dir, tracker, dist
         self.tc = cfg.trainer
         self.device = pick_device(self.tc.device)
-        if self.device.type == "cuda" and dist.world > 1:
+        use_determinism(bool(self.tc.get("deterministic", False)))
+        if self.device.type == "cuda" and dist.group:
             torch.cuda.set_device(dist.local_rank)
             self.device = torch.device("cuda", dist.local_rank)
         self.precision = resolve_precision(str(self.tc.precision), self.device)
@@ -189,7 +191,7 @@ class Trainer:
             self.val_predict_set.reader = copy.copy(self.val_set.reader)
             self.val_predict_set.reader.images = False  # the drawn frames' images come from self.val_set
         self.net = self.model
-        if self.dist.world > 1:
+        if self.dist.group:
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.net = DistributedDataParallel(self.model, device_ids=ids)
         params = [p for p in self.model.parameters() if p.requires_grad]
@@ -247,6 +249,8 @@ class Trainer:
         checkpoint stores the evaluated one, the EMA with its precise statistics when those are on)."""
         s = self.state
         extra = {"ema": self.ema.state_dict()} if self.ema is not None else {}
+        if self.scaler is not None:  # fp16 on CUDA: the loss scale and its growth tracker resume too
+            extra["grad_scaler"] = self.scaler.state_dict()
         return {
             **extra,
             "model": (model if model is not None else self.model).state_dict(), "optimizer": self.opt.state_dict(),
@@ -271,6 +275,8 @@ class Trainer:
         self.sched.load_state_dict(c["scheduler"])
         if self.ema is not None:
             self.ema.load_state_dict(c["ema"])
+        if self.scaler is not None and "grad_scaler" in c:
+            self.scaler.load_state_dict(c["grad_scaler"])
         ckpt.set_rng_state(c["rng"])
         self.state = TrainState(epoch=c["epoch"], step_in_epoch=c["step_in_epoch"], global_step=c["global_step"],
                                 best_metric=c["best_metric"], best_epoch=c["best_epoch"],

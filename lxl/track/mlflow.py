@@ -20,6 +20,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from lxl.track import ui
+from lxl.track.null import NullTracker  # noqa: F401  (re-exported: the tracker interface lives beside it)
 
 log = logging.getLogger(__name__)
 # MLflow announces its sqlite migrations at INFO on stderr ("Creating initial MLflow database tables..."): keep
@@ -163,48 +164,6 @@ class Tracker:
         for r in runs:
             if r.info.status != "FINISHED":
                 return r.info.run_id
-        return None
-
-
-class NullTracker:
-    """The same interface, logging nothing (tracking disabled, or a non-zero DDP rank)."""
-
-    run_id = None
-
-    def start(self, *a, **k):
-        return None
-
-    def attach(self, *a, **k):
-        return None
-
-    def finish(self, *a, **k):
-        return None
-
-    def log_params(self, *a, **k):
-        return None
-
-    def log_metrics(self, *a, **k):
-        return None
-
-    def set_tags(self, *a, **k):
-        return None
-
-    def log_artifact(self, *a, **k):
-        return None
-
-    def log_artifacts(self, *a, **k):
-        return None
-
-    def find_finished(self, *a, **k):
-        return None
-
-    def record_reuse(self, *a, **k) -> None:
-        pass
-
-    def ensure_views(self, *a, **k) -> None:
-        pass
-
-    def find_unfinished(self, *a, **k):
         return None
 
 

@@ -75,3 +75,37 @@ def test_stage_recorder_uses_hooks_only():
     rec.reset()
     lin(torch.randn(2, 4))
     assert rec.times == {}
+
+
+def test_the_compiled_row_times_the_compiled_call_and_its_payoff(monkeypatch):
+    """``bench_compiled`` with a stand-in for torch.compile whose first call costs 0.5 s more: the compile time, the
+    speed-up over the eager row and the calls it takes to win the compile time back."""
+    import time
+
+    from lxl.bench import model as bm
+
+    calls = []
+
+    def fake_compile(fn):
+        def compiled(batch):
+            calls.append(batch)
+            time.sleep(0.5 if len(calls) == 1 else 0.01)
+        return compiled
+
+    monkeypatch.setattr(torch, "compile", fake_compile)
+
+    class M:
+        def predict(self, batch):
+            raise AssertionError("the eager predict is not what the row times")
+
+    out = bm.bench_compiled(M(), "b", torch.device("cpu"), ["fp32"], warmup=1, runs=3,
+                            eager={"fp32": {"latency_ms": 20.0}})
+    r = out["fp32"]
+    assert len(calls) == 1 + 1 + 3  # first call, warm-up, timed runs
+    assert 10.0 <= r["latency_ms"] < 19.0  # the sleeps, with room for a loaded machine
+    assert r["speedup_vs_eager"] == pytest.approx(20.0 / r["latency_ms"], abs=2e-3)  # of the unrounded times
+    assert r["compile_s"] == pytest.approx((r["first_call_ms"] - r["latency_ms"]) / 1e3, abs=0.01)
+    assert r["compile_s"] > 0.45
+    assert abs(r["payoff_calls"] - (r["first_call_ms"] - r["latency_ms"]) / (20.0 - r["latency_ms"])) <= 1.01
+    slow = bm.bench_compiled(M(), "b", torch.device("cpu"), ["fp32"], 0, 2, eager={"fp32": {"latency_ms": 5.0}})
+    assert slow["fp32"]["payoff_calls"] is None  # slower than eager: it never pays off

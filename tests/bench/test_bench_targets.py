@@ -34,7 +34,8 @@ def test_targets_take_their_thresholds_as_parameters(thresholds):
            "model": {"lxl": {"fp32": {"floor_ratio": 1.4}}}}
     met = {k: v["met"] for k, v in targets(res, thresholds.targets).items()}
     assert all(met.values()) and len(met) == 3
-    strict = {"lift_speedup_min": 15.0, "lss_pooling_speedup_min": 30.0, "floor_ratio_max": 1.2}
+    strict = {"lift_speedup_min": 15.0, "lss_pooling_speedup_min": 30.0, "floor_ratio_max": 1.2,
+              "cuda_lxl_fps_min": 30.0, "cuda_lxl_r_fps_min": 200.0}
     out = targets(res, strict)
     assert [v["met"] for v in out.values()] == [False, False, False]
     assert out["LXL fp32 latency / floor"]["need"] == "<= 1.2"
@@ -85,3 +86,21 @@ def test_a_skipped_section_is_not_judged(thresholds):
     """``--skip lss`` leaves the pooling's speed-up NaN: no target row (it would read as a missed target)."""
     res = {"view_transform": {}, "lss_pooling": {"speedup": float("nan")}, "model": {}}
     assert targets(res, thresholds.targets) == {}
+
+
+def test_the_gpu_goals_take_the_best_precision_and_only_a_cuda_run_at_the_paper_preset(thresholds):
+    def row(fps):
+        return {"fps": fps, "floor_ratio": 2.0}
+
+    res = {"view_transform": {}, "lss_pooling": {"speedup": float("nan")},
+           "protocol": {"device": "cuda", "preset": "paper", "precisions": ["fp32", "bf16"]},
+           "machine": {"device": "NVIDIA H100 80GB HBM3"},
+           "model": {"lxl": {"fp32": row(12.0), "bf16": row(21.0), "compiled": {"bf16": row(33.0)}},
+                     "lxl_r": {"fp32": row(150.0), "bf16": row(190.0)}}}
+    out = targets(res, thresholds.targets)
+    lxl = out["LXL paper preset FPS on NVIDIA H100 80GB HBM3 (best: bf16 + torch.compile)"]
+    assert lxl == {"value": 33.0, "need": ">= 30.0", "met": True}
+    assert out["LXL-R paper preset FPS on NVIDIA H100 80GB HBM3 (best: bf16)"]["met"] is False  # 190 < 200
+    for proto in ({"device": "cpu", "preset": "paper"}, {"device": "cuda", "preset": "small"}):
+        res["protocol"].update(proto)
+        assert not [k for k in targets(res, thresholds.targets) if "FPS" in k]

@@ -1,6 +1,8 @@
 """The Trainer's schedule pieces against their formulas (whole-run behaviour is in test_train.py)."""
 
+import logging
 import math
+import os
 
 import pytest
 import torch
@@ -54,3 +56,45 @@ def test_every_model_of_a_seed_draws_the_same_bev_flips(tmp_path, other):
     ref = flips("view_transform=lxl_occupancy")
     assert torch.equal(flips(*other), ref)
     assert not torch.equal(flips(*other, seed=1), ref)
+
+
+def test_determinism_switches_torch_to_deterministic_algorithms(monkeypatch):
+    """``trainer.deterministic=true``: deterministic algorithms (warning, not failing, where an op has none), cuDNN
+    autotuning off, cuBLAS's fixed workspace; false leaves torch as it is."""
+    from lxl.harness.runtime import use_determinism
+
+    monkeypatch.delenv("CUBLAS_WORKSPACE_CONFIG", raising=False)
+    before = (torch.are_deterministic_algorithms_enabled(), torch.backends.cudnn.benchmark,
+              torch.backends.cudnn.deterministic)
+    use_determinism(False)
+    assert not torch.are_deterministic_algorithms_enabled() and "CUBLAS_WORKSPACE_CONFIG" not in os.environ
+    try:
+        use_determinism(True)
+        assert torch.are_deterministic_algorithms_enabled()
+        assert torch.is_deterministic_algorithms_warn_only_enabled()
+        assert not torch.backends.cudnn.benchmark and torch.backends.cudnn.deterministic
+        assert os.environ["CUBLAS_WORKSPACE_CONFIG"] == ":4096:8"
+    finally:
+        torch.use_deterministic_algorithms(before[0])
+        torch.backends.cudnn.benchmark, torch.backends.cudnn.deterministic = before[1:]
+        logging.captureWarnings(False)
+
+
+def test_under_torchrun_a_process_group_is_made_at_world_size_one(monkeypatch):
+    """``torchrun --nproc_per_node=1`` runs the DDP path (a gloo group on the CPU, NCCL on a GPU); a plain command
+    makes none."""
+    import torch.distributed as td
+
+    from lxl.harness.runtime import init_distributed
+
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    assert init_distributed("cpu").group is False and not td.is_initialized()
+    for k, v in {"WORLD_SIZE": "1", "RANK": "0", "LOCAL_RANK": "0", "MASTER_ADDR": "127.0.0.1",
+                 "MASTER_PORT": str(29500 + os.getpid() % 1000)}.items():
+        monkeypatch.setenv(k, v)
+    try:
+        d = init_distributed("cpu")
+        assert d.group and d.world == 1 and d.main and td.get_backend() == "gloo"
+    finally:
+        if td.is_initialized():
+            td.destroy_process_group()

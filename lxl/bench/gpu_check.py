@@ -1,0 +1,213 @@
+"""``make gpu-check`` (``python -m lxl.bench.gpu_check``): everything lxl checks on a GPU, in one command of at most
+8 minutes, for the day a GPU is at hand (often for a quarter of an hour, and nothing prepared there).
+
+1. The tests marked ``gpu`` (``tests/gpu``: every lift's forward and backward against the CPU, fast against literal
+   on CUDA, bf16 / fp16 autocast training and the AP check, the feature cache built on the GPU, DDP on NCCL through
+   torchrun, exact resume with deterministic algorithms), four pytest workers sharing the GPU, JUnit XML kept.
+2. ``lxl-bench`` at the paper preset on the GPU: LXL and LXL-R in fp32 and bf16 with their module breakdown and
+   floor, and a ``torch.compile`` row (bf16) with its compile time and pay-off.
+
+Both write into one new folder (``--out``, default ``outputs/gpu_check-<UTC time>``): ``gpu_tests.xml``,
+``bench.json`` / ``bench.md`` (lxl-bench's own), ``nondeterministic_ops.json`` (the ops the resume test saw warn)
+and the summary ``bench_gpu.json`` / ``bench_gpu.md``, which names the card and judges the goals (``conf/bench.yaml``:
+LXL >= 30 FPS and LXL-R >= 200 FPS at the paper preset). Exit status 0 when every test passed and the bench ran,
+1 otherwise (an unmet speed goal is reported, not a failure); 2 for a usage error (no CUDA device, an existing
+folder). ``--device cpu`` runs the same steps on the CPU at the smoke preset: a dry run of the command itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+from datetime import datetime, timezone
+from pathlib import Path
+
+import torch
+
+from lxl.io import write_text_atomic
+
+#: the whole command's limit (seconds) and the share of it the tests get; the rest is the bench's
+BUDGET_S = 480
+TESTS_SHARE = 0.5
+
+
+#: what the check imports beyond torch (MLflow is not among them: its runs track nothing)
+NEEDS = {"hydra": "hydra-core", "omegaconf": "omegaconf", "numpy": "numpy", "scipy": "scipy", "cv2":
+         "opencv-python-headless", "tqdm": "tqdm", "einops": "einops", "matplotlib": "matplotlib", "pytest": "pytest",
+         "xdist": "pytest-xdist"}
+
+
+def missing_packages() -> list[str]:
+    import importlib.util
+
+    return [pkg for mod, pkg in NEEDS.items() if importlib.util.find_spec(mod) is None]
+
+
+def repo_tests() -> Path:
+    """``tests/gpu`` of the checkout lxl runs from (the tests are not part of the installed package)."""
+    return Path(__file__).resolve().parents[2] / "tests" / "gpu"
+
+
+def junit_summary(path: Path) -> dict:
+    """Counts and the failed tests' names and first lines from a pytest JUnit XML file."""
+    if not path.is_file():
+        return {"tests": 0, "passed": 0, "failed": 0, "skipped": 0, "failures": [], "note": f"{path.name} missing"}
+    root = ET.parse(path).getroot()
+    out = {"tests": 0, "passed": 0, "failed": 0, "skipped": 0, "time_s": 0.0, "failures": [], "skip_reasons": []}
+    for case in root.iter("testcase"):
+        out["tests"] += 1
+        out["time_s"] += float(case.get("time", 0) or 0)
+        name = f"{case.get('classname', '')}::{case.get('name', '')}"
+        bad = case.find("failure") if case.find("failure") is not None else case.find("error")
+        skip = case.find("skipped")
+        if bad is not None:
+            out["failed"] += 1
+            out["failures"].append({"test": name, "message": (bad.get("message") or "").splitlines()[0][:300]
+                                    if bad.get("message") else ""})
+        elif skip is not None:
+            out["skipped"] += 1
+            reason = (skip.get("message") or "").strip()
+            if reason and reason not in out["skip_reasons"]:
+                out["skip_reasons"].append(reason)
+        else:
+            out["passed"] += 1
+    out["time_s"] = round(out["time_s"], 1)
+    return out
+
+
+def run_tests(out: Path, device: str, timeout: float, workers: int) -> tuple[dict, float]:
+    env = dict(os.environ, LXL_GPU_CHECK_OUT=str(out), LXL_GPU_TEST_DEVICE=device)
+    cmd = [sys.executable, "-m", "pytest", str(repo_tests()), "-m", "gpu", "-q", "-p", "no:cacheprovider",
+           f"--junitxml={out / 'gpu_tests.xml'}", "-rfEs"]
+    if workers > 1:
+        cmd += ["-n", str(workers)]
+    t0 = time.perf_counter()
+    with open(out / "gpu_tests.log", "w") as log:  # written as it runs: a timed-out run keeps what it printed
+        try:
+            subprocess.run(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout)
+            timed_out = False
+        except subprocess.TimeoutExpired:
+            timed_out = True
+    summary = junit_summary(out / "gpu_tests.xml")
+    summary["timed_out"] = timed_out
+    ops = out / "nondeterministic_ops.json"
+    summary["nondeterministic_ops"] = json.loads(ops.read_text())["ops"] if ops.is_file() else None
+    return summary, time.perf_counter() - t0
+
+
+def run_bench(out: Path, device: str, preset: str, timeout: float, compile: str) -> tuple[dict | None, float, str]:
+    cmd = [sys.executable, "-m", "lxl.bench", "--preset", preset, "--device", device, "--skip", "vt,lss,ap",
+           "--precision", "fp32,bf16", "--compile", compile, "--json", str(out / "bench.json"),
+           "--md", str(out / "bench.md")]
+    t0 = time.perf_counter()
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        log = p.stdout + p.stderr
+        note = "" if p.returncode == 0 else f"lxl-bench exited {p.returncode}: {log.strip().splitlines()[-1:]}"
+    except subprocess.TimeoutExpired:
+        log, note = "", f"lxl-bench did not finish within {timeout:.0f} s"
+    write_text_atomic(out / "bench.log", log)
+    res = json.loads((out / "bench.json").read_text()) if (out / "bench.json").is_file() else None
+    return res, time.perf_counter() - t0, note
+
+
+def summary_markdown(s: dict) -> str:
+    t, b = s["tests"], s.get("bench")
+    lines = [f"# GPU check on {s['card']}", "",
+             f"Generated by `make gpu-check` (`python -m lxl.bench.gpu_check`) on {s['date']}, lxl git "
+             f"`{s['git']}`, torch {torch.__version__} (CUDA {torch.version.cuda}); {s['elapsed_s']:.0f} s in all "
+             f"(tests {s['tests_s']:.0f} s, bench {s['bench_s']:.0f} s).", "",
+             f"## Tests marked gpu: {t['passed']} passed, {t['failed']} failed, {t['skipped']} skipped"
+             + (" (timed out)" if t.get("timed_out") else ""), ""]
+    for f in t["failures"]:
+        lines.append(f"- FAILED `{f['test']}`: {f['message']}")
+    if t.get("skip_reasons"):
+        lines.append(f"- skipped because: {'; '.join(t['skip_reasons'])}")
+    ops = t.get("nondeterministic_ops")
+    if ops is not None:
+        lines.append("- ops without a deterministic implementation on this device (trainer.deterministic=true): "
+                     + (", ".join(f"`{o}`" for o in ops) if ops else "none: the resumed run is bit-exact"))
+    lines += ["", "## lxl-bench, paper preset", ""]
+    if b is None:
+        lines.append(f"not run or no result: {s.get('bench_note') or 'see bench.log'}")
+    else:
+        lines += ["| model | precision | ms | FPS | floor ratio | first call s |", "|---|---|---:|---:|---:|---:|"]
+        for key, title in (("lxl", "LXL"), ("lxl_r", "LXL-R")):
+            mod = b["model"].get(key, {})
+            for prec in b["protocol"]["precisions"]:
+                if prec in mod:
+                    r = mod[prec]
+                    lines.append(f"| {title} | {prec} | {r['latency_ms']:.1f} | {r['fps']:.1f} | "
+                                 f"{r['floor_ratio']:.2f} | {r['first_call_ms'] / 1e3:.1f} |")
+            for prec, r in (mod.get("compiled") or {}).items():
+                lines.append(f"| {title} | {prec} + torch.compile | {r['latency_ms']:.1f} | {r['fps']:.1f} | — | "
+                             f"{r['first_call_ms'] / 1e3:.1f} (pays off after {r['payoff_calls']} calls) |")
+        lines += ["", "| goal | measured | met |", "|---|---:|:---:|"]
+        for name, r in b["targets"].items():
+            lines.append(f"| {name} | {r['value']:.2f} (need {r['need']}) | {'yes' if r['met'] else 'no'} |")
+        lines += ["", "The full bench report (module breakdown, floors, protocol) is `bench.md` beside this file."]
+    return "\n".join(lines) + "\n"
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parents[2],
+                              capture_output=True, text=True, timeout=10).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m lxl.bench.gpu_check", description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, default=None,
+                    help="a new folder for everything written (default outputs/gpu_check-<UTC time>)")
+    ap.add_argument("--device", choices=("cuda", "cpu"), default="cuda",
+                    help="cpu: a dry run of this command on the CPU at the smoke preset")
+    ap.add_argument("--budget", type=float, default=BUDGET_S, help="seconds for the whole command")
+    ap.add_argument("--workers", type=int, default=4, help="pytest workers sharing the GPU")
+    ap.add_argument("--compile", default="bf16", help="precisions of the torch.compile rows (comma list; '' none)")
+    ap.add_argument("--report", type=Path, default=None,
+                    help="also write bench_gpu.json / .md into this folder (make gpu-check GPU_REPORT=1: reports/)")
+    args = ap.parse_args(argv)
+    if args.device == "cuda" and not torch.cuda.is_available():
+        ap.error("--device cuda: torch sees no CUDA device (torch.cuda.is_available() is False); nothing to check")
+    missing = missing_packages()
+    if missing:
+        ap.error(f"this Python ({sys.executable}) lacks {', '.join(missing)}: pip install them beside its CUDA torch")
+    if not repo_tests().is_dir():
+        ap.error(f"{repo_tests()}: the gpu tests are not there (run from a checkout of lxl)")
+    stamp = datetime.now(timezone.utc)
+    out = args.out or Path("outputs") / f"gpu_check-{stamp:%Y%m%dT%H%M%SZ}"
+    if out.exists() and any(out.iterdir()):
+        ap.error(f"--out {out}: exists and is not empty (a check writes into a new folder)")
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    card = torch.cuda.get_device_name(0) if args.device == "cuda" else f"CPU (dry run): {os.cpu_count()} cores"
+    print(f"gpu-check: {card}; tests, then lxl-bench, into {out} (budget {args.budget:.0f} s)", flush=True)
+    tests, tests_s = run_tests(out, args.device, args.budget * TESTS_SHARE, args.workers)
+    print(f"gpu-check: tests {tests['passed']} passed, {tests['failed']} failed, {tests['skipped']} skipped "
+          f"in {tests_s:.0f} s", flush=True)
+    preset = "paper" if args.device == "cuda" else "smoke"
+    remaining = max(30.0, args.budget - (time.perf_counter() - t0) - 10)
+    bench, bench_s, note = run_bench(out, args.device, preset, remaining, args.compile)
+    summary = {"card": card, "device": args.device, "date": f"{stamp:%Y-%m-%d %H:%M} UTC", "git": git_commit(),
+               "tests": tests, "tests_s": round(tests_s, 1), "bench": bench, "bench_s": round(bench_s, 1),
+               "bench_note": note, "elapsed_s": round(time.perf_counter() - t0, 1), "budget_s": args.budget}
+    write_text_atomic(out / "bench_gpu.json", json.dumps(summary, indent=2, default=float))
+    write_text_atomic(out / "bench_gpu.md", summary_markdown(summary))
+    if args.report is not None:
+        args.report.mkdir(parents=True, exist_ok=True)
+        for name in ("bench_gpu.json", "bench_gpu.md"):
+            write_text_atomic(args.report / name, (out / name).read_text())
+    print(summary_markdown(summary))
+    print(f"gpu-check: {out / 'bench_gpu.md'} ({summary['elapsed_s']:.0f} s)")
+    return 0 if tests["failed"] == 0 and tests["passed"] > 0 and not tests["timed_out"] and bench else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
