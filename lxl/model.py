@@ -292,7 +292,8 @@ class Detector(nn.Module):
         """Named losses (head per task, auxiliary ones of the view transform) and their sum under ``loss``."""
         flip = None
         if self.training and self.bev_flip_prob > 0:
-            flip = torch.rand(batch.batch_size, device=batch.points.device) < self.bev_flip_prob
+            # drawn from the CPU generator on every device: a GPU run flips as the CPU run of its seed does
+            flip = (torch.rand(batch.batch_size) < self.bev_flip_prob).to(batch.points.device)
         feats, gt_boxes = self.features(batch, flip)
         outputs = self.head(feats.bev)
         boxes = [gt_boxes[i][batch.gt_mask[i]] for i in range(batch.batch_size)]

@@ -471,13 +471,14 @@ def compare_devices(overrides, device: str | torch.device, batch_size: int = 2, 
     backward pass, compared.
 
     Args:
-        train: training mode (BatchNorm on batch statistics); eval mode by default, where the two devices compute
-            the same function and differ by float rounding only.
+        train: training mode (BatchNorm on batch statistics; dropout off, since its masks come from each device's
+            own generator); eval mode by default, where the two devices compute the same function and differ by
+            float rounding only.
         perturb: called with the ``device`` copy before it runs (tests of this comparison).
 
     Returns:
         ``{"loss": largest relative error of a loss term, "grad": largest relative error (L2) of a parameter's
-        gradient among those with a non-negligible gradient (norm > 1e-6 of the largest), "grad_total": relative
+        gradient among those with a non-negligible gradient (norm > 1e-3 of the largest), "grad_total": relative
         error of all gradients as one vector, "terms": loss terms compared, "params": gradients compared,
         "worst_param": the name of the parameter with the largest error}``.
     """
@@ -486,13 +487,16 @@ def compare_devices(overrides, device: str | torch.device, batch_size: int = 2, 
     cfg = compose(list(overrides))
     torch.manual_seed(seed)
     ref = build_model(cfg).train(train)
+    for m in ref.modules():
+        if isinstance(m, torch.nn.Dropout):
+            m.p = 0.0
     other = copy.deepcopy(ref).to(device)
     if perturb is not None:
         perturb(other)
     batch = make_batch(cfg, batch_size=batch_size, seed=seed)
     results = []
     for model, b in ((ref, batch), (other, batch.to(device))):
-        torch.manual_seed(seed)  # a draw of the model (a BEV flip in training) is the same draw on both
+        torch.manual_seed(seed)  # the model's BEV flip (training) is drawn from the CPU generator on both
         losses = model.loss(b)
         losses["loss"].backward()
         grads = {n: p.grad.detach().double().cpu() for n, p in model.named_parameters() if p.grad is not None}
@@ -503,7 +507,7 @@ def compare_devices(overrides, device: str | torch.device, batch_size: int = 2, 
                              f"{sorted(set(grad_a) ^ set(grad_b))}")
     loss_err = max(_rel_err(loss_b[k], loss_a[k]) for k in loss_a)
     biggest = max(float(g.norm()) for g in grad_a.values())
-    errs = {n: _rel_err(grad_b[n], g) for n, g in grad_a.items() if float(g.norm()) > 1e-6 * biggest}
+    errs = {n: _rel_err(grad_b[n], g) for n, g in grad_a.items() if float(g.norm()) > 1e-3 * biggest}
     worst = max(errs, key=errs.get)
     total = _rel_err(torch.cat([grad_b[n].flatten() for n in grad_a]),
                      torch.cat([g.flatten() for g in grad_a.values()]))

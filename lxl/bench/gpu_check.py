@@ -1,25 +1,33 @@
 """``make gpu-check`` (``python -m lxl.bench.gpu_check``): everything lxl checks on a GPU, in one command of at most
 8 minutes, for the day a GPU is at hand (often for a quarter of an hour, and nothing prepared there).
 
-1. The tests marked ``gpu`` (``tests/gpu``: every lift's forward and backward against the CPU, fast against literal
+1. ``lxl-bench`` at the paper preset on the GPU: LXL and LXL-R in fp32 and bf16 with their module breakdown and
+   floor (first: the speed goals are the numbers a short lease must not lose).
+2. The tests marked ``gpu`` (``tests/gpu``: every lift's forward and backward against the CPU, fast against literal
    on CUDA, bf16 / fp16 autocast training and the AP check, the feature cache built on the GPU, DDP on NCCL through
    torchrun, exact resume with deterministic algorithms), four pytest workers sharing the GPU, JUnit XML kept.
-2. ``lxl-bench`` at the paper preset on the GPU: LXL and LXL-R in fp32 and bf16 with their module breakdown and
-   floor, and a ``torch.compile`` row (bf16) with its compile time and pay-off.
+3. ``lxl-bench --compile bf16``: the ``torch.compile`` rows (bf16, with the eager bf16 rows they are against) with
+   their compile time and pay-off, in the time that is left.
 
-Both write into one new folder (``--out``, default ``outputs/gpu_check-<UTC time>``): ``gpu_tests.xml``,
-``bench.json`` / ``bench.md`` (lxl-bench's own), ``nondeterministic_ops.json`` (the ops the resume test saw warn)
-and the summary ``bench_gpu.json`` / ``bench_gpu.md``, which names the card and judges the goals (``conf/bench.yaml``:
-LXL >= 30 FPS and LXL-R >= 200 FPS at the paper preset). Exit status 0 when every test passed and the bench ran,
-1 otherwise (an unmet speed goal is reported, not a failure); 2 for a usage error (no CUDA device, an existing
-folder). ``--device cpu`` runs the same steps on the CPU at the smoke preset: a dry run of the command itself.
+Each step has its own deadline; a step that overruns is stopped with everything it started (SIGINT first, so that
+pytest still writes its JUnit XML, then SIGKILL to its process group), and the steps before it keep their results.
+
+Everything goes into one new folder (``--out``, default ``outputs/gpu_check-<UTC time>``): ``bench.json`` /
+``bench.md`` (lxl-bench's own), ``gpu_tests.xml``, ``bench_compile.json`` / ``.md`` (the compile run's),
+``nondeterministic_ops.json`` (the ops the resume test saw warn), a log per step and the summary ``bench_gpu.json``
+/ ``bench_gpu.md``, which names the card and judges the goals (``conf/bench.yaml``: LXL >= 30 FPS and LXL-R >=
+200 FPS at the paper preset). Exit status 0 when every test passed and the bench ran, 1 otherwise (an unmet speed
+goal is reported, not a failure); 2 for a usage error (no CUDA device, an existing folder). ``--device cpu`` runs
+the same steps on the CPU at the smoke preset: a dry run of the command itself.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -29,11 +37,13 @@ from pathlib import Path
 
 import torch
 
+from lxl.bench.targets import default_thresholds_path, load_thresholds, targets
 from lxl.io import write_text_atomic
 
-#: the whole command's limit (seconds) and the share of it the tests get; the rest is the bench's
+#: the whole command's limit (seconds), and the shares of it of the eager bench and of the tests; the compile rows
+#: get what is left
 BUDGET_S = 480
-TESTS_SHARE = 0.5
+BENCH_SHARE, TESTS_SHARE = 0.3, 0.45
 
 
 #: what the check imports beyond torch (MLflow is not among them: its runs track nothing)
@@ -80,40 +90,65 @@ def junit_summary(path: Path) -> dict:
     return out
 
 
+def run_logged(cmd: list[str], log: Path, timeout: float, env: dict | None = None) -> tuple[int | None, float]:
+    """Run ``cmd`` in its own process group with its output streamed to ``log``; at ``timeout`` SIGINT it (pytest
+    then writes its report), and 20 s later SIGKILL the whole group (workers, training runs and bench sections it
+    started). Returns (exit status, or None when it was stopped; seconds)."""
+    t0 = time.perf_counter()
+    with open(log, "w") as f:
+        p = subprocess.Popen(cmd, env=env, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            code = p.wait(timeout=max(1.0, timeout))
+        except subprocess.TimeoutExpired:
+            code = None
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGINT)
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                pass
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, signal.SIGKILL)  # whatever it left running
+        p.wait()
+    return code, time.perf_counter() - t0
+
+
 def run_tests(out: Path, device: str, timeout: float, workers: int) -> tuple[dict, float]:
     env = dict(os.environ, LXL_GPU_CHECK_OUT=str(out), LXL_GPU_TEST_DEVICE=device)
     cmd = [sys.executable, "-m", "pytest", str(repo_tests()), "-m", "gpu", "-q", "-p", "no:cacheprovider",
            f"--junitxml={out / 'gpu_tests.xml'}", "-rfEs"]
     if workers > 1:
-        cmd += ["-n", str(workers)]
-    t0 = time.perf_counter()
-    with open(out / "gpu_tests.log", "w") as log:  # written as it runs: a timed-out run keeps what it printed
-        try:
-            subprocess.run(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout)
-            timed_out = False
-        except subprocess.TimeoutExpired:
-            timed_out = True
+        cmd += ["-n", str(workers), "--dist", "loadgroup"]
+    code, seconds = run_logged(cmd, out / "gpu_tests.log", timeout, env)
     summary = junit_summary(out / "gpu_tests.xml")
-    summary["timed_out"] = timed_out
+    summary["timed_out"] = code is None
     ops = out / "nondeterministic_ops.json"
     summary["nondeterministic_ops"] = json.loads(ops.read_text())["ops"] if ops.is_file() else None
-    return summary, time.perf_counter() - t0
+    return summary, seconds
 
 
-def run_bench(out: Path, device: str, preset: str, timeout: float, compile: str) -> tuple[dict | None, float, str]:
+def run_bench(out: Path, name: str, device: str, preset: str, timeout: float, *extra: str
+              ) -> tuple[dict | None, float, str]:
+    """``python -m lxl.bench`` at ``preset`` (models only) into ``<name>.json`` / ``.md``; (result, seconds, note)."""
     cmd = [sys.executable, "-m", "lxl.bench", "--preset", preset, "--device", device, "--skip", "vt,lss,ap",
-           "--precision", "fp32,bf16", "--compile", compile, "--json", str(out / "bench.json"),
-           "--md", str(out / "bench.md")]
-    t0 = time.perf_counter()
-    try:
-        p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-        log = p.stdout + p.stderr
-        note = "" if p.returncode == 0 else f"lxl-bench exited {p.returncode}: {log.strip().splitlines()[-1:]}"
-    except subprocess.TimeoutExpired:
-        log, note = "", f"lxl-bench did not finish within {timeout:.0f} s"
-    write_text_atomic(out / "bench.log", log)
-    res = json.loads((out / "bench.json").read_text()) if (out / "bench.json").is_file() else None
-    return res, time.perf_counter() - t0, note
+           *extra, "--json", str(out / f"{name}.json"), "--md", str(out / f"{name}.md")]
+    code, seconds = run_logged(cmd, out / f"{name}.log", timeout)
+    lines = (out / f"{name}.log").read_text(errors="replace").strip().splitlines()
+    note = ("" if code == 0 else f"did not finish within {timeout:.0f} s" if code is None
+            else f"exited {code}: {lines[-1] if lines else ''}")
+    res = json.loads((out / f"{name}.json").read_text()) if (out / f"{name}.json").is_file() else None
+    return res, seconds, note
+
+
+def merge_compiled(bench: dict | None, compiled: dict | None) -> dict | None:
+    """The eager bench with the compile run's ``compiled`` rows added to its models, its goals judged again."""
+    if bench is None or compiled is None:
+        return bench
+    for key, mod in compiled["model"].items():
+        if key in bench["model"] and mod.get("compiled"):
+            bench["model"][key]["compiled"] = mod["compiled"]
+    bench["targets"] = targets(bench, load_thresholds(default_thresholds_path()).targets)
+    return bench
 
 
 def summary_markdown(s: dict) -> str:
@@ -121,7 +156,8 @@ def summary_markdown(s: dict) -> str:
     lines = [f"# GPU check on {s['card']}", "",
              f"Generated by `make gpu-check` (`python -m lxl.bench.gpu_check`) on {s['date']}, lxl git "
              f"`{s['git']}`, torch {torch.__version__} (CUDA {torch.version.cuda}); {s['elapsed_s']:.0f} s in all "
-             f"(tests {s['tests_s']:.0f} s, bench {s['bench_s']:.0f} s).", "",
+             f"(bench {s['bench_s']:.0f} s, tests {s['tests_s']:.0f} s, compile rows {s['compile_s']:.0f} s"
+             + (f": {s['compile_note']}" if s.get("compile_note") else "") + ").", "",
              f"## Tests marked gpu: {t['passed']} passed, {t['failed']} failed, {t['skipped']} skipped"
              + (" (timed out)" if t.get("timed_out") else ""), ""]
     for f in t["failures"]:
@@ -188,16 +224,28 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     card = torch.cuda.get_device_name(0) if args.device == "cuda" else f"CPU (dry run): {os.cpu_count()} cores"
-    print(f"gpu-check: {card}; tests, then lxl-bench, into {out} (budget {args.budget:.0f} s)", flush=True)
-    tests, tests_s = run_tests(out, args.device, args.budget * TESTS_SHARE, args.workers)
+    print(f"gpu-check: {card}; lxl-bench, the gpu tests, the compile rows, into {out} (budget {args.budget:.0f} s)",
+          flush=True)
+    preset = "paper" if args.device == "cuda" else "smoke"
+    bench, bench_s, note = run_bench(out, "bench", args.device, preset, args.budget * BENCH_SHARE,
+                                     "--precision", "fp32,bf16")
+    print(f"gpu-check: lxl-bench in {bench_s:.0f} s {note}", flush=True)
+    tests_budget = args.budget * (BENCH_SHARE + TESTS_SHARE) - (time.perf_counter() - t0)
+    tests, tests_s = run_tests(out, args.device, tests_budget, args.workers)
     print(f"gpu-check: tests {tests['passed']} passed, {tests['failed']} failed, {tests['skipped']} skipped "
           f"in {tests_s:.0f} s", flush=True)
-    preset = "paper" if args.device == "cuda" else "smoke"
-    remaining = max(30.0, args.budget - (time.perf_counter() - t0) - 10)
-    bench, bench_s, note = run_bench(out, args.device, preset, remaining, args.compile)
+    compiled, compile_s, compile_note = None, 0.0, "not asked for (--compile '')"
+    left = args.budget - (time.perf_counter() - t0) - 10
+    if args.compile and left < 60:
+        compile_note = f"skipped: {left:.0f} s left"
+    elif args.compile:
+        compiled, compile_s, compile_note = run_bench(out, "bench_compile", args.device, preset, left,
+                                                      "--precision", args.compile, "--compile", args.compile)
+    bench = merge_compiled(bench, compiled)
     summary = {"card": card, "device": args.device, "date": f"{stamp:%Y-%m-%d %H:%M} UTC", "git": git_commit(),
                "tests": tests, "tests_s": round(tests_s, 1), "bench": bench, "bench_s": round(bench_s, 1),
-               "bench_note": note, "elapsed_s": round(time.perf_counter() - t0, 1), "budget_s": args.budget}
+               "bench_note": note, "compile_s": round(compile_s, 1), "compile_note": compile_note,
+               "elapsed_s": round(time.perf_counter() - t0, 1), "budget_s": args.budget}
     write_text_atomic(out / "bench_gpu.json", json.dumps(summary, indent=2, default=float))
     write_text_atomic(out / "bench_gpu.md", summary_markdown(summary))
     if args.report is not None:

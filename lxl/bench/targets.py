@@ -109,7 +109,7 @@ def targets(res: dict, need: dict) -> dict:
         out["LXL fp32 latency / floor"] = {"value": r, "need": f"<= {need['floor_ratio_max']}",
                                            "met": r <= need["floor_ratio_max"]}
     proto = res.get("protocol", {})
-    if proto.get("device") == "cuda" and proto.get("preset") == "paper":  # the GPU goals (make gpu-check)
+    if str(proto.get("device", "")).startswith("cuda") and proto.get("preset") == "paper":  # make gpu-check's goals
         for key, title, k in (("lxl", "LXL", "cuda_lxl_fps_min"), ("lxl_r", "LXL-R", "cuda_lxl_r_fps_min")):
             mod = res["model"].get(key)
             if not mod:

@@ -3,6 +3,8 @@ counts what pytest wrote, and the summary names the card, every failure, the ops
 implementation and each goal; the exit status follows the tests."""
 
 import json
+import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -48,13 +50,14 @@ def test_it_writes_only_into_a_new_folder(tmp_path, capsys):
     assert (tmp_path / "o" / "bench_gpu.json").read_text() == "{}"
 
 
-def _bench(fps_lxl):
+def _bench(fps_lxl, with_compiled=False):
     row = {"latency_ms": 1e3 / fps_lxl, "fps": fps_lxl, "floor_ratio": 3.0, "first_call_ms": 900.0}
     compiled = {"bf16": {"latency_ms": 20.0, "fps": 50.0, "first_call_ms": 60e3, "payoff_calls": 4000}}
-    return {"protocol": {"precisions": ["fp32", "bf16"]},
-            "model": {"lxl": {"fp32": row, "bf16": row, "compiled": compiled}, "lxl_r": {"fp32": row}},
-            "targets": {"LXL paper preset FPS on X (best: bf16 + torch.compile)": {"value": 50.0, "need": ">= 30.0",
-                                                                                  "met": True}}}
+    return {"protocol": {"precisions": ["fp32", "bf16"], "device": "cuda", "preset": "paper"},
+            "machine": {"device": "X"}, "view_transform": {}, "lss_pooling": {"speedup": float("nan")},
+            "model": {"lxl": {"fp32": row, "bf16": row, **({"compiled": compiled} if with_compiled else {})},
+                      "lxl_r": {"fp32": row}},
+            "targets": {}}
 
 
 @pytest.mark.parametrize("failed", [0, 1])
@@ -63,15 +66,39 @@ def test_the_summary_and_the_exit_status(tmp_path, monkeypatch, failed):
              "failures": [{"test": "t::x", "message": "boom"}] * failed, "skip_reasons": [],
              "nondeterministic_ops": ["grid_sampler_2d_backward_cuda"]}
     monkeypatch.setattr(gpu_check, "run_tests", lambda *a: (tests, 12.0))
-    monkeypatch.setattr(gpu_check, "run_bench", lambda *a: (_bench(10.0), 30.0, ""))
+    runs = []
+
+    def fake_bench(out, name, *a):  # the eager run, then the compile run (whose compiled rows are merged in)
+        runs.append(name)
+        return _bench(10.0, with_compiled=name == "bench_compile"), 30.0, ""
+
+    monkeypatch.setattr(gpu_check, "run_bench", fake_bench)
     code = gpu_check.main(["--out", str(tmp_path / "o"), "--device", "cpu", "--report", str(tmp_path / "r")])
-    assert code == (1 if failed else 0)
+    assert code == (1 if failed else 0) and runs == ["bench", "bench_compile"]
     md = (tmp_path / "o" / "bench_gpu.md").read_text()
     assert md.startswith("# GPU check on CPU (dry run)")
     assert f"{3 - failed} passed, {failed} failed" in md and ("FAILED `t::x`: boom" in md) == bool(failed)
     assert "`grid_sampler_2d_backward_cuda`" in md
     assert "| LXL | bf16 + torch.compile | 20.0 | 50.0 |" in md and "| LXL-R | fp32 | 100.0 | 10.0 |" in md
-    assert "need >= 30.0) | yes |" in md
+    # the goals judged again with the compiled rows: LXL's best is the compiled bf16 row, LXL-R's 10 FPS misses
+    assert "| LXL paper preset FPS on X (best: bf16 + torch.compile) | 50.00 (need >= 30.0) | yes |" in md
+    assert "| LXL-R paper preset FPS on X (best: fp32) | 10.00 (need >= 200.0) | no |" in md
     summary = json.loads((tmp_path / "o" / "bench_gpu.json").read_text())
     assert summary["tests"]["failed"] == failed and summary["bench"]["model"]["lxl"]["fp32"]["fps"] == 10.0
     assert (tmp_path / "r" / "bench_gpu.md").read_text() == md  # --report: the copy for reports/
+
+
+def test_a_step_past_its_deadline_is_stopped_with_everything_it_started(tmp_path):
+    pidfile = tmp_path / "pid"
+    code, seconds = gpu_check.run_logged(["sh", "-c", f"sleep 300 & echo $! > {pidfile}; echo started; wait"],
+                                         tmp_path / "log", timeout=2)
+    assert code is None and seconds < 60
+    assert (tmp_path / "log").read_text().strip() == "started"  # the output up to the stop is kept
+    child = int(pidfile.read_text())
+    status = Path(f"/proc/{child}/status")
+    for _ in range(50):  # the orphaned sleep, killed with its group, is reaped by init
+        if not status.exists() or "State:\tZ" in status.read_text():
+            break
+        time.sleep(0.1)
+    assert not status.exists() or "State:\tZ" in status.read_text()
+    assert gpu_check.run_logged(["sh", "-c", "exit 3"], tmp_path / "log2", timeout=30)[0] == 3

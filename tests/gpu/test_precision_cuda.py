@@ -23,6 +23,7 @@ def trained(tmp_path_factory, device):
     return model, cfg, evalset
 
 
+@pytest.mark.xdist_group("precision_check")  # both on one worker (gpu_check: --dist loadgroup): trained once
 @pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16], ids=["bf16", "fp16"])
 def test_autocast_keeps_the_ap_within_the_bench_tolerance(trained, dtype, device):
     if device == "cpu" and dtype == torch.float16:
@@ -31,4 +32,7 @@ def test_autocast_keeps_the_ap_within_the_bench_tolerance(trained, dtype, device
     tolerance = load_thresholds(default_thresholds_path()).precision
     out = compare_precisions(model, cfg, evalset, tolerance, dtype, device)
     failed = {k: c for k, c in out["checks"].items() if not c["met"]}
+    # a failure names the checks; read the per-class APs and the detection agreement before concluding that the
+    # precision costs AP (lxl.bench.precision: a weak model's boxes sit at the IoU threshold, where rounding flips
+    # matches)
     assert out["passed"], f"{out['compared']} vs fp32 on {device}: {failed}"
