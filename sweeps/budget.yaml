@@ -4,10 +4,10 @@
 # what a run of B steps reaches, not a cut of a longer one. lxl-report's convergence section gives each row's
 # normalised AP, AP(B) / AP(4B), with its two-stage interval, against the goal 0.85, and Kendall's tau between the
 # rows' order at B and at 4B (docs/main_job.md §7).
-# Cost on a 2-core EPYC at about 0.7 s per camera-row step with two jobs side by side: 16 runs of 390 steps and 16 of
-# 1560, about 3.5 hours. The committed reports/budget.md ran the rows that fitted a session, in the order below
-# (lxl-sweep sweeps/budget.yaml --rows lxl_r_B,lxl_r_4B,depth_sampling_B,depth_sampling_4B ...); the others run
-# into the same --output later, and the report takes every finished pair.
+# Cost: 32 runs (16 of 390 steps, 16 of 1560) in 4365 s with two jobs side by side on a 2-core AVX-512 + bf16 EPYC
+# (lxl-sweep sweeps/budget.yaml --preset small --seeds 2 --launcher joblib --jobs 2 --output outputs/budget_small);
+# about 3.5 hours on an AVX2-only EPYC in fp32. --rows runs a part of it; the others run into the same --output
+# later, and the report takes every finished pair.
 name: budget
 title: Convergence within the budget, AP at B = 390 and at 4B = 1560 optimiser steps (not a table of the paper)
 dataset_note: synthetic VoD layout, the small preset's world

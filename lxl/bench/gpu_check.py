@@ -68,8 +68,12 @@ def junit_summary(path: Path) -> dict:
     if not path.is_file():
         return {"tests": 0, "passed": 0, "failed": 0, "skipped": 0, "failures": [], "note": f"{path.name} missing"}
     root = ET.parse(path).getroot()
-    out = {"tests": 0, "passed": 0, "failed": 0, "skipped": 0, "time_s": 0.0, "failures": [], "skip_reasons": []}
+    out = {"tests": 0, "passed": 0, "failed": 0, "skipped": 0, "unfinished": 0, "time_s": 0.0, "failures": [],
+           "skip_reasons": []}
     for case in root.iter("testcase"):
+        if not case.get("name"):  # a test still running when the run was stopped (pytest-xdist writes it empty)
+            out["unfinished"] += 1
+            continue
         out["tests"] += 1
         out["time_s"] += float(case.get("time", 0) or 0)
         name = f"{case.get('classname', '')}::{case.get('name', '')}"
@@ -91,8 +95,8 @@ def junit_summary(path: Path) -> dict:
 
 
 def run_logged(cmd: list[str], log: Path, timeout: float, env: dict | None = None) -> tuple[int | None, float]:
-    """Run ``cmd`` in its own process group with its output streamed to ``log``; at ``timeout`` SIGINT it (pytest
-    then writes its report), and 20 s later SIGKILL the whole group (workers, training runs and bench sections it
+    """Run ``cmd`` in its own process group with its output streamed to ``log``; at ``timeout`` SIGINT its leader (pytest
+    then stops its workers and writes its report), and 20 s later SIGKILL the whole group (workers, training runs and bench sections it
     started). Returns (exit status, or None when it was stopped; seconds)."""
     t0 = time.perf_counter()
     with open(log, "w") as f:
@@ -101,8 +105,7 @@ def run_logged(cmd: list[str], log: Path, timeout: float, env: dict | None = Non
             code = p.wait(timeout=max(1.0, timeout))
         except subprocess.TimeoutExpired:
             code = None
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGINT)
+            p.send_signal(signal.SIGINT)  # the leader alone: pytest-xdist's controller stops its workers and reports
             try:
                 p.wait(timeout=20)
             except subprocess.TimeoutExpired:
@@ -159,7 +162,7 @@ def summary_markdown(s: dict) -> str:
              f"(bench {s['bench_s']:.0f} s, tests {s['tests_s']:.0f} s, compile rows {s['compile_s']:.0f} s"
              + (f": {s['compile_note']}" if s.get("compile_note") else "") + ").", "",
              f"## Tests marked gpu: {t['passed']} passed, {t['failed']} failed, {t['skipped']} skipped"
-             + (" (timed out)" if t.get("timed_out") else ""), ""]
+             + (f" (timed out; {t.get('unfinished', 0)} unfinished)" if t.get("timed_out") else ""), ""]
     for f in t["failures"]:
         lines.append(f"- FAILED `{f['test']}`: {f['message']}")
     if t.get("skip_reasons"):
@@ -168,7 +171,7 @@ def summary_markdown(s: dict) -> str:
     if ops is not None:
         lines.append("- ops without a deterministic implementation on this device (trainer.deterministic=true): "
                      + (", ".join(f"`{o}`" for o in ops) if ops else "none: the resumed run is bit-exact"))
-    lines += ["", "## lxl-bench, paper preset", ""]
+    lines += ["", f"## lxl-bench, {b['protocol']['preset'] if b else 'paper'} preset", ""]
     if b is None:
         lines.append(f"not run or no result: {s.get('bench_note') or 'see bench.log'}")
     else:

@@ -18,13 +18,15 @@ JUNIT = """<?xml version="1.0" encoding="utf-8"?><testsuites><testsuite name="py
 <testcase classname="tests.gpu.test_train_cuda" name="test_b[fp16]" time="0.1">
   <skipped type="pytest.skip" message="fp16 autocast is a CUDA precision"/></testcase>
 <testcase classname="tests.gpu.test_train_cuda" name="test_c" time="0.4"><error message="fixture broke"/></testcase>
+<testcase time="0.000" />
 </testsuite></testsuites>"""
 
 
-def test_the_junit_summary_counts_passes_failures_errors_and_skips(tmp_path):
+def test_the_junit_summary_counts_passes_failures_errors_skips_and_the_unfinished(tmp_path):
+    """The last testcase is what pytest-xdist writes for a test still running when the run is stopped."""
     (tmp_path / "j.xml").write_text(JUNIT)
     s = gpu_check.junit_summary(tmp_path / "j.xml")
-    assert (s["tests"], s["passed"], s["failed"], s["skipped"]) == (4, 1, 2, 1)
+    assert (s["tests"], s["passed"], s["failed"], s["skipped"], s["unfinished"]) == (4, 1, 2, 1, 1)
     assert s["failures"][0] == {"test": "tests.gpu.test_lifts_cuda::test_a[oft]", "message": "AssertionError: "
                                 "{'loss': 0.3}"}
     assert s["skip_reasons"] == ["fp16 autocast is a CUDA precision"] and s["time_s"] == 4.0
