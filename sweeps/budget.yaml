@@ -40,6 +40,16 @@ extra_rows:
   crn_occupancy_4B: [view_transform=crn_occupancy, trainer.epochs=11, trainer.max_steps=1560]
   oracle_depth_B: [view_transform=oracle_depth, trainer.max_steps=390]
   oracle_depth_4B: [view_transform=oracle_depth, trainer.epochs=11, trainer.max_steps=1560]
+  # 2B = 780 steps, the budget an evidence run of 40 runs could afford on 2 cores (docs/main_job.md §7): the rows
+  # the goal is hardest for first
+  lxl_r_2B: [model=lxl_r, trainer.epochs=6, trainer.max_steps=780]
+  depth_sampling_2B: [view_transform=depth_sampling, trainer.epochs=6, trainer.max_steps=780]
+  lxl_occupancy_2B: [view_transform=lxl_occupancy, trainer.epochs=6, trainer.max_steps=780]
+  sampling_2B: [view_transform=sampling, trainer.epochs=6, trainer.max_steps=780]
+  lss_splat_2B: [view_transform=lss_splat, trainer.epochs=6, trainer.max_steps=780]
+  depth_supervised_2B: [view_transform=depth_supervised, trainer.epochs=6, trainer.max_steps=780]
+  crn_occupancy_2B: [view_transform=crn_occupancy, trainer.epochs=6, trainer.max_steps=780]
+  oracle_depth_2B: [view_transform=oracle_depth, trainer.epochs=6, trainer.max_steps=780]
 seeds: [0, 1]
 convergence:
   goal: 0.85                  # AP(B) / AP(4B) of every row
@@ -52,6 +62,16 @@ convergence:
     depth_sampling: [depth_sampling_B, depth_sampling_4B]
     oracle_depth: [oracle_depth_B, oracle_depth_4B]
     lxl_r: [lxl_r_B, lxl_r_4B]
+  intermediate_label: 2B = 780
+  intermediate:               # row: its run at 2B (AP(2B) / AP(4B) beside the main ratio)
+    lss_splat: lss_splat_2B
+    sampling: sampling_2B
+    depth_supervised: depth_supervised_2B
+    crn_occupancy: crn_occupancy_2B
+    lxl_occupancy: lxl_occupancy_2B
+    depth_sampling: depth_sampling_2B
+    oracle_depth: oracle_depth_2B
+    lxl_r: lxl_r_2B
 table:
   row_key: view_transform
   references: [depth_sampling_B, depth_sampling_4B]
@@ -63,18 +83,26 @@ table:
   metric_names: [Car, Pedestrian, Cyclist, mAP]
   rows:
     - {key: lss_splat_B, labels: ["Splatting, None", "B = 390"], paper: null}
+    - {key: lss_splat_2B, labels: ["Splatting, None", "2B = 780"], paper: null}
     - {key: lss_splat_4B, labels: ["Splatting, None", "4B = 1560"], paper: null}
     - {key: sampling_B, labels: ["Sampling, None", "B = 390"], paper: null}
+    - {key: sampling_2B, labels: ["Sampling, None", "2B = 780"], paper: null}
     - {key: sampling_4B, labels: ["Sampling, None", "4B = 1560"], paper: null}
     - {key: depth_supervised_B, labels: ["Sampling, Depth Supervise", "B = 390"], paper: null}
+    - {key: depth_supervised_2B, labels: ["Sampling, Depth Supervise", "2B = 780"], paper: null}
     - {key: depth_supervised_4B, labels: ["Sampling, Depth Supervise", "4B = 1560"], paper: null}
     - {key: crn_occupancy_B, labels: ["Sampling, 3D Occupancy Grids (CRN)", "B = 390"], paper: null}
+    - {key: crn_occupancy_2B, labels: ["Sampling, 3D Occupancy Grids (CRN)", "2B = 780"], paper: null}
     - {key: crn_occupancy_4B, labels: ["Sampling, 3D Occupancy Grids (CRN)", "4B = 1560"], paper: null}
     - {key: lxl_occupancy_B, labels: ["Sampling, 3D Occupancy Grids (Ours)", "B = 390"], paper: null}
+    - {key: lxl_occupancy_2B, labels: ["Sampling, 3D Occupancy Grids (Ours)", "2B = 780"], paper: null}
     - {key: lxl_occupancy_4B, labels: ["Sampling, 3D Occupancy Grids (Ours)", "4B = 1560"], paper: null}
     - {key: depth_sampling_B, labels: ["Depth-based sampling, None", "B = 390"], paper: null}
+    - {key: depth_sampling_2B, labels: ["Depth-based sampling, None", "2B = 780"], paper: null}
     - {key: depth_sampling_4B, labels: ["Depth-based sampling, None", "4B = 1560"], paper: null}
     - {key: oracle_depth_B, labels: ["Depth-based sampling, Oracle depth", "B = 390"], paper: null}
+    - {key: oracle_depth_2B, labels: ["Depth-based sampling, Oracle depth", "2B = 780"], paper: null}
     - {key: oracle_depth_4B, labels: ["Depth-based sampling, Oracle depth", "4B = 1560"], paper: null}
     - {key: lxl_r_B, labels: ["None (LXL-R: radar only)", "B = 390"], paper: null}
+    - {key: lxl_r_2B, labels: ["None (LXL-R: radar only)", "2B = 780"], paper: null}
     - {key: lxl_r_4B, labels: ["None (LXL-R: radar only)", "4B = 1560"], paper: null}

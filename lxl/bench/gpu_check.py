@@ -95,9 +95,9 @@ def junit_summary(path: Path) -> dict:
 
 
 def run_logged(cmd: list[str], log: Path, timeout: float, env: dict | None = None) -> tuple[int | None, float]:
-    """Run ``cmd`` in its own process group with its output streamed to ``log``; at ``timeout`` SIGINT its leader (pytest
-    then stops its workers and writes its report), and 20 s later SIGKILL the whole group (workers, training runs and bench sections it
-    started). Returns (exit status, or None when it was stopped; seconds)."""
+    """Run ``cmd`` in its own process group with its output streamed to ``log``; at ``timeout`` SIGINT its leader
+    (pytest then stops its workers and writes its report), and 20 s later SIGKILL the whole group (workers, training
+    runs and bench sections it started). Returns (exit status, or None when it was stopped; seconds)."""
     t0 = time.perf_counter()
     with open(log, "w") as f:
         p = subprocess.Popen(cmd, env=env, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)

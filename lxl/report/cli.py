@@ -188,10 +188,13 @@ def paired_differences(spec, records: list[RunRecord], refs: list[str], protocol
     conv = spec.get("convergence")
     if conv is not None:  # each row's run at B over its run at 4B, and the order of the B rows against the 4B rows'
         pairs_ = [(str(b), str(fb)) for b, fb in conv.rows.values() if str(b) in have and str(fb) in have]
-        ratios = pairs_
+        # an intermediate budget's run of a row (convergence.intermediate) over the same row's run at 4B
+        mids = [(str(m), str(conv.rows[row][1])) for row, m in (conv.get("intermediate") or {}).items()
+                if row in conv.rows and str(m) in have and str(conv.rows[row][1]) in have]
+        ratios = pairs_ + mids
         if len(pairs_) >= 2:
             rankings.append(([b for b, _ in pairs_], [fb for _, fb in pairs_]))
-        used = [r for r in records if any(r.row in p for p in pairs) or any(r.row in p for p in pairs_)
+        used = [r for r in records if any(r.row in p for p in pairs) or any(r.row in p for p in ratios)
                 or any(r.row in rk[0] for rk in rankings)]
     t0 = time.perf_counter()
     try:

@@ -331,9 +331,11 @@ def render_differences(spec: DictConfig, boot: BootstrapResult | None, why_not: 
 
 
 def convergence(spec: DictConfig, boot: BootstrapResult | None) -> dict | None:
-    """The sweep file's ``convergence`` (``goal``, ``rows: {row: [run at B, run at 4B]}``) measured: each row's
-    normalised AP, AP(B) / AP(4B), with its two-stage interval and whether it meets the goal, and Kendall's tau
-    between the rows' order at B and at 4B. None when the sweep has no such field or no bootstrap ran."""
+    """The sweep file's ``convergence`` (``goal``, ``rows: {row: [run at B, run at 4B]}``, optionally
+    ``intermediate: {row: run at an intermediate budget}`` with its ``intermediate_label``, e.g. 2B) measured: each
+    row's normalised AP, AP(B) / AP(4B) (and AP(2B) / AP(4B)), with its two-stage interval and whether it meets the
+    goal, and Kendall's tau between the rows' order at B and at 4B. None when the sweep has no such field or no
+    bootstrap ran."""
     conv = spec.get("convergence")
     if conv is None or boot is None:
         return None
@@ -348,10 +350,15 @@ def convergence(spec: DictConfig, boot: BootstrapResult | None) -> dict | None:
             continue
         rows.append({"row": str(name), "at_B": q.row, "at_4B": q.of, "ratio": q.value, "ci95": list(q.ci95),
                      "meets_goal": bool(q.value >= goal), "seeds": list(q.seeds), "metric": q.metric})
+        m = ratios.get((str((conv.get("intermediate") or {}).get(name)), str(fb)))
+        if m is not None:
+            rows[-1]["intermediate"] = {"run": m.row, "ratio": m.value, "ci95": list(m.ci95),
+                                        "meets_goal": bool(m.value >= goal), "seeds": list(m.seeds)}
     bs = [str(b) for b, _ in conv.rows.values()]
     tau = next((r.as_dict() for r in boot.rankings if list(r.rows) == [x for x in bs if x in r.rows]
                 and all(isinstance(a, str) for a in r.against)), None)
-    return {"goal": goal, "rows": rows, "order_B_vs_4B": tau}
+    return {"goal": goal, "rows": rows, "order_B_vs_4B": tau,
+            "intermediate_label": str(conv.get("intermediate_label", "2B"))}
 
 
 def render_convergence(conv: dict | None) -> list[str]:
@@ -374,6 +381,17 @@ def render_convergence(conv: dict | None) -> list[str]:
         lines.append(f"| {r['row']} | {r['ratio']:.2f} | [{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}] | "
                      f"{'yes' if r['meets_goal'] else 'no'} | {len(r['seeds'])} |")
     lines.append("")
+    mids = [r for r in conv["rows"] if r.get("intermediate")]
+    if mids:
+        lab = conv.get("intermediate_label", "2B")
+        lines += [f"At the intermediate budget {lab} (its own schedule too), over the same 4B runs: met by "
+                  f"{sum(r['intermediate']['meets_goal'] for r in mids)} of {len(mids)} rows.", "",
+                  f"| row | AP({lab}) / AP(4B) | 95 % CI | ≥ goal | seeds |", "|---|:---:|:---:|:---:|:---:|"]
+        for r in mids:
+            m = r["intermediate"]
+            lines.append(f"| {r['row']} | {m['ratio']:.2f} | [{m['ci95'][0]:.2f}, {m['ci95'][1]:.2f}] | "
+                         f"{'yes' if m['meets_goal'] else 'no'} | {len(m['seeds'])} |")
+        lines.append("")
     t = conv["order_B_vs_4B"]
     if t is not None:
         lines += [f"Kendall's τ between the rows' order at B and at 4B: **{t['tau']:+.2f}**, 95 % interval "

@@ -374,6 +374,10 @@ def test_convergence_ratio_and_order_against_the_logged_aps(world, tmp_path):
     noisy: [sampling, lxl_occupancy]
     same: [depth_sampling, sampling]
     perfect: [lxl_occupancy, lxl_occupancy]
+  intermediate_label: 2B
+  intermediate:
+    noisy: depth_sampling
+    same: no_such_row
 """
     sweep = tmp_path / "ablation.yaml"
     sweep.write_text(text)
@@ -388,6 +392,13 @@ def test_convergence_ratio_and_order_against_the_logged_aps(world, tmp_path):
     assert by["noisy"]["ci95"][0] <= by["noisy"]["ratio"] <= by["noisy"]["ci95"][1] < 1
     assert by["same"]["ratio"] == 1.0 and by["same"]["ci95"] == [1.0, 1.0] and by["same"]["meets_goal"]
     assert by["perfect"]["ratio"] == 1.0
+    # the intermediate budget's run over the same 4B run; a row whose intermediate run is missing has none
+    mid = by["noisy"]["intermediate"]
+    ds = np.mean([world["finals"][("depth_sampling", s)][m] for s in SEEDS]) / 100.0
+    assert mid["run"] == "depth_sampling" and mid["ratio"] == pytest.approx(ds, rel=1e-9)
+    assert mid["ci95"][0] <= mid["ratio"] <= mid["ci95"][1] and mid["meets_goal"] == (ds >= 0.85)
+    assert "intermediate" not in by["same"] and "intermediate" not in by["perfect"]
+    assert f"| noisy | {ds:.2f} |" in report.read_text().split("At the intermediate budget 2B")[1]
     tau = conv["order_B_vs_4B"]
     assert tau["rows"] == ["sampling", "depth_sampling", "lxl_occupancy"]
     assert tau["against"] == ["lxl_occupancy", "sampling", "lxl_occupancy"]
