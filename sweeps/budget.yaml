@@ -6,8 +6,8 @@
 # rows' order at B and at 4B (docs/main_job.md §7).
 # Cost: 32 runs (16 of 390 steps, 16 of 1560) in 4365 s with two jobs side by side on a 2-core AVX-512 + bf16 EPYC
 # (lxl-sweep sweeps/budget.yaml --preset small --seeds 2 --launcher joblib --jobs 2 --output outputs/budget_small);
-# about 3.5 hours on an AVX2-only EPYC in fp32; the 16 runs at 2B = 780 steps in 1465 s more. --rows runs a part of it; the others run into the same --output
-# later, and the report takes every finished pair.
+# about 3.5 hours on an AVX2-only EPYC in fp32; the 16 runs at 2B = 780 steps in 1465 s more. --rows runs a part
+# of it; the others run into the same --output later, and the report takes every finished pair.
 name: budget
 title: Convergence within the budget, AP at B = 390 and at 4B = 1560 optimiser steps (not a table of the paper)
 dataset_note: synthetic VoD layout, the small preset's world
