@@ -38,6 +38,7 @@ from pathlib import Path
 import torch
 
 from lxl.bench.targets import default_thresholds_path, load_thresholds, targets
+from lxl.harness.runtime import git_commit
 from lxl.io import write_text_atomic
 
 #: the whole command's limit (seconds), and the shares of it of the eager bench and of the tests; the compile rows
@@ -193,14 +194,6 @@ def summary_markdown(s: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parents[2],
-                              capture_output=True, text=True, timeout=10).stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m lxl.bench.gpu_check", description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=None,
@@ -245,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         compiled, compile_s, compile_note = run_bench(out, "bench_compile", args.device, preset, left,
                                                       "--precision", args.compile, "--compile", args.compile)
     bench = merge_compiled(bench, compiled)
-    summary = {"card": card, "device": args.device, "date": f"{stamp:%Y-%m-%d %H:%M} UTC", "git": git_commit(),
+    summary = {"card": card, "device": args.device, "date": f"{stamp:%Y-%m-%d %H:%M} UTC", "git": git_commit()[:7],
                "tests": tests, "tests_s": round(tests_s, 1), "bench": bench, "bench_s": round(bench_s, 1),
                "bench_note": note, "compile_s": round(compile_s, 1), "compile_note": compile_note,
                "elapsed_s": round(time.perf_counter() - t0, 1), "budget_s": args.budget}
