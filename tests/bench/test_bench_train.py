@@ -36,7 +36,10 @@ def test_train_step_flops_and_floor():
     r = bench_train_step("sampling", SMOKE, "cpu", ["fp32"], warmup=1, runs=2, machine=machine)
     c = r["fp32_cache"]
     assert c["gflop"] > 0 and c["floor_ms"] > 0
-    assert c["floor_ratio"] == round(c["median_ms"] / c["floor_ms"], 2)
+    # the ratio is taken before median_ms (0.1 ms) and floor_ms (0.01 ms) are rounded: equal within that rounding
+    ratio = c["median_ms"] / c["floor_ms"]
+    slack = 0.005 + ratio * (0.05 / c["median_ms"] + 0.005 / c["floor_ms"])
+    assert abs(c["floor_ratio"] - ratio) <= slack, (c, ratio, slack)
     assert r["fp32"]["gflop"] > c["gflop"]  # without the cache the frozen encoder's forward counts too
     # the floor is the FLOP count over the throughput: twice the throughput, half the floor
     fast = bench_train_step("sampling", SMOKE, "cpu", ["fp32"], warmup=1, runs=1,
