@@ -14,10 +14,10 @@ SEEDS ?= 3
 JOBS ?= 2
 OUT ?= outputs/ablation_small
 # The evidence run's dataset: the same world with 1000 validation frames in 100 clips (sweeps/ablation.yaml, preset
-# evidence), 5 seeds.
+# evidence), 5 seeds, 780 steps (the folder names the budget: one of another budget is never resumed into).
 EVIDENCE_DATA ?= data/synth_vod_1300f_1936x1216_24.0m_s0
 EVIDENCE_SEEDS ?= 5
-EVIDENCE_OUT ?= outputs/ablation_evidence
+EVIDENCE_OUT ?= outputs/ablation_evidence_780steps
 
 .PHONY: demo ablation test lint ui-screenshot gpu-check clean-venv
 

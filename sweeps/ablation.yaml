@@ -14,11 +14,14 @@ presets:
       - trainer.checkpoint_every=50
       # the budget B (docs/main_job.md §4-5): 390 optimiser steps, the lr decaying to zero at the last one
       - trainer.max_steps=390
-  evidence:                   # make ablation: the small preset at the same budget, 5 seeds, a validation set of
-    experiment: evidence      # 1000 frames in 100 sequences (the same 300 training frames: 30 clips)
+  evidence:                   # make ablation: the small preset's recipe, 5 seeds, a validation set of 1000 frames
+    experiment: evidence      # in 100 sequences (the same 300 training frames: 30 clips)
     overrides:
-      - trainer.checkpoint_every=50
-      - trainer.max_steps=390
+      - trainer.checkpoint_every=100
+      # twice the quick look's budget, 2B = 780 steps (6 epochs of 150): the largest that 40 runs afford within
+      # 2 hours on 2 cores; reports/budget.md: the camera rows reach 0.71-0.91 of their AP at 4B there, LXL-R 0.50
+      - trainer.epochs=6
+      - trainer.max_steps=780
   smoke:                      # tests
     experiment: smoke
     overrides:
