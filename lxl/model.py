@@ -213,6 +213,21 @@ class BEVFeatures:
     aux_losses: dict[str, torch.Tensor] = field(default_factory=dict)
 
 
+def set_fast_kernels(model: nn.Module, on: bool = True) -> int:
+    """Switch every submodule that offers a faster kernel for the same computation (a ``fast_kernel`` attribute:
+    the PFN's batch norm, a height compression's 1x1 conv) to it, or back; returns how many were switched.
+
+    The fast forms compute the same functions from the same weights with sums taken in another order: outputs and
+    gradients equal within fp32 rounding, not bit for bit, so a run with them is another run (``trainer.fast_step``
+    enters the config hash)."""
+    switched = 0
+    for module in model.modules():
+        if hasattr(type(module), "fast_kernel"):
+            module.fast_kernel = bool(on)
+            switched += 1
+    return switched
+
+
 def flip_bev_and_boxes(bevs: list[torch.Tensor | None], gt_boxes: torch.Tensor, flip: torch.Tensor):
     """Mirror the selected samples across the x axis: BEV maps along Y, GT boxes y -> -y, yaw -> -yaw.
 

@@ -36,7 +36,9 @@ axes:
 extra_rows:
   # LXL-R, radar only: the floor every image lift must beat (its view_transform is unused). It is validated after
   # every epoch: the report's learning curve (is training long enough for the cheapest model to have plateaued?).
-  lxl_r: [model=lxl_r, trainer.val_every=1]
+  # Its final evaluation is of the model at the end, as every other row's (trainer.final_checkpoint=last): the best
+  # of its validations would be chosen on the very set the table reports.
+  lxl_r: [model=lxl_r, trainer.val_every=1, trainer.final_checkpoint=last]
 seeds: [0, 1, 2, 3, 4]   # make demo takes the first 3, make ablation all 5
 table:
   row_key: view_transform

@@ -22,6 +22,12 @@ feature_cache: null      # fp16 | bf16: frozen backbone + neck outputs computed 
 device: auto             # auto = cuda if available, else cpu
 deterministic: false     # deterministic algorithms where torch has them (an op without one warns, naming itself, in
                          # train.log); cuDNN autotuning off; cuBLAS's fixed workspace (lxl.harness.runtime)
+fast_step: false         # the same step with sums in another order (fused AdamW, the PFN's batch norm on rows, a 1x1
+                         # height-compression conv as one matmul): equal within fp32 rounding, not bit for bit, so off
+                         # where a committed report must reproduce (docs/performance.md §7)
+final_checkpoint: best   # best: the final evaluation evaluates the best validated checkpoint (mmdet3d's save_best);
+                         # last: the model at the end (per-epoch validations are then a learning curve, not a choice
+                         # made on the set that is reported)
 progress: true
 visualise_frames: 3      # validation frames drawn as artifacts (image + BEV)
 distance_bins: [0, 25, 50, 70]   # breakdown regions of the final evaluation (null to skip)

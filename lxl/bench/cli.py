@@ -56,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bootstrap", action="store_true",
                     help="also time lxl-report's paired bootstrap of an 8-row x 3-seed table (300 frames, 1000 "
                          "resamples, 2 regions; lxl.bench.bootstrap), resampling sequences and frames")
+    ap.add_argument("--fast-step", action="store_true",
+                    help="with --train: also time each step as trainer.fast_step=true takes it (fused AdamW, the "
+                         "fast kernels), alternating with the plain step, and report the speed-up")
     ap.add_argument("--train", action="store_true",
                     help="also time one training step per plugin (and LXL-R) at the small preset, fp32 and bf16, "
                          "with and without the feature cache (lxl.bench.train)")
@@ -139,12 +142,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.train:
         tr = {"warmup": 1, "runs": 2} if args.quick else {"warmup": 2, "runs": 5}
         names = plugin_names() if args.plugins is None else list(filter(None, args.plugins.split(",")))
-        res["train"] = {"protocol": {"preset": "small", "batch_size": 2, "threads": torch.get_num_threads(), **tr},
+        res["train"] = {"protocol": {"preset": "small", "batch_size": 2, "threads": torch.get_num_threads(),
+                                     "fast_step": args.fast_step, **tr},
                         "models": {}}
         for name in [*names, None]:
             r = fresh(bench_train_step, {"plugin": name, "overrides": PRESETS["small"], "device": args.device,
                                          "precisions": precisions, "machine": res["machine"],
-                                         **tr}, label=f"training-step benchmark {name}")
+                                         "fast": args.fast_step, **tr}, label=f"training-step benchmark {name}")
             res["train"]["models"][name or "lxl_r"] = r
             log(f"  train step {name or 'lxl_r'}: " + ", ".join(f"{k} {r[k]['median_ms']:.0f} ms" for k in
                                                               ("fp32", "fp32_cache", "bf16", "bf16_cache") if k in r))

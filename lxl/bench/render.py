@@ -220,6 +220,9 @@ def bootstrap_markdown(b: dict) -> list[str]:
     return lines + [""]
 
 
+MODE_ORDER = ("fp32", "fp32_cache", "bf16", "bf16_cache")  # lxl.bench.train's modes, as the tables list them
+
+
 def train_markdown(res: dict) -> list[str]:
     """The ``--train`` section of ``reports/bench.md``."""
     p = res["protocol"]
@@ -258,6 +261,17 @@ def train_markdown(res: dict) -> list[str]:
         for n, rec in rows:
             lines.append(f"| {n} | {rec['gflop']:.3f} | {rec['floor_ms']:.1f} | {rec['median_ms']:.0f} | "
                          f"{rec['floor_ratio']:.1f} |")
+    fast = [(n, k, r[k], r[k + "_fast"]) for n, r in res["models"].items() for k in MODE_ORDER if k + "_fast" in r]
+    if fast:
+        lines += ["", "`trainer.fast_step=true` (fused AdamW, the PFN's batch norm on rows, a 1x1 height compression "
+                  "as one matmul: the same step within fp32 rounding), timed alternating with the plain step in one "
+                  "process; speed-up = plain median / fast median.", "",
+                  "| model | mode | plain ms | fast ms | speed-up | fast step / floor |",
+                  "|---|---|---:|---:|---:|---:|"]
+        for n, k, plain, quick in fast:
+            ratio = f"{quick['floor_ratio']:.1f}" if quick.get("floor_ratio") is not None else "-"
+            lines.append(f"| {n} | {k} | {plain['median_ms']:.0f} | {quick['median_ms']:.0f} | "
+                         f"{quick['speedup']:.2f}x | {ratio} |")
     if not any("bf16" in r for r in res["models"].values()):
         lines += ["", "bf16 not run: the device has no native bf16 (lxl.bench.machine.bf16_supported), where "
                   "PyTorch's reference bf16 kernels are far slower than fp32 and `trainer.precision: auto` trains "

@@ -14,6 +14,7 @@ shape and visualisations). Warm-up steps, then the median of timed steps, in a f
 
 from __future__ import annotations
 
+import copy
 import statistics
 import tempfile
 import time
@@ -22,8 +23,9 @@ from pathlib import Path
 import torch
 
 from lxl.bench.common import RADAR_POINTS_PER_FRAME, autocast, sync
+from lxl.model import set_fast_kernels
 
-MODES = ("fp32", "bf16", "fp32_cache", "bf16_cache")
+MODES = ("fp32", "bf16", "fp32_cache", "bf16_cache")  # + "<mode>_fast" with fast=True
 
 
 def step_flops(model, batch, dtype) -> tuple[int, int]:
@@ -42,11 +44,13 @@ def step_flops(model, batch, dtype) -> tuple[int, int]:
 
 
 def bench_train_step(plugin: str | None, overrides: list[str], device: str, precisions: list[str], warmup: int,
-                     runs: int, batch_size: int = 2, machine: dict | None = None) -> dict:
+                     runs: int, batch_size: int = 2, machine: dict | None = None, fast: bool = False) -> dict:
     """ms per optimiser step of one model (``plugin`` None = LXL-R, radar only) in every mode of ``precisions``
     x {no cache, cache}; with ``machine`` (:func:`lxl.bench.machine.machine_info`) each mode's forward + backward
-    GFLOP, its FLOP floor at the measured conv / matmul throughput and the step's ratio to it. Run it in a fresh
-    process."""
+    GFLOP, its FLOP floor at the measured conv / matmul throughput and the step's ratio to it. With ``fast``, every
+    mode also as ``trainer.fast_step=true`` takes it (a copy of the model on its fast kernels, the optimiser fused),
+    the two steps alternating (``<mode>_fast``: its times, the speed-up over the plain step and its floor ratio).
+    Run it in a fresh process."""
     from lxl.api import build_model, compose
     from lxl.harness.feature_cache import neck_outputs
     from lxl.harness.pretrain import state_dict_of
@@ -73,6 +77,12 @@ def bench_train_step(plugin: str | None, overrides: list[str], device: str, prec
                                 "neck_feats": tuple(f.half().float().unsqueeze(1) for f in feats)})  # one camera
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=1e-4)
+    variants = [("", model, opt)]
+    if fast:  # the same weights and optimiser settings, trainer.fast_step's kernels and fused AdamW
+        model_fast = copy.deepcopy(model)
+        set_fast_kernels(model_fast)
+        opt_fast = torch.optim.AdamW([p for p in model_fast.parameters() if p.requires_grad], lr=1e-4, fused=True)
+        variants.append(("_fast", model_fast, opt_fast))
     out: dict = {"plugin": plugin or "lxl_r (radar only)", "batch_size": batch_size, "warmup": warmup, "runs": runs,
                  "trainable_params_m": round(sum(p.numel() for p in params) / 1e6, 3)}
     for prec in precisions:
@@ -82,29 +92,36 @@ def bench_train_step(plugin: str | None, overrides: list[str], device: str, prec
                 continue
             b = cached if use_cache else batch
 
-            def step(b=b, dtype=dtype):
+            def step(net, optimiser, b=b, dtype=dtype):
                 with autocast(dev, dtype):
-                    loss = model.loss(b)["loss"]
-                optimizer_step(model, opt, loss, grad_clip=10.0)
+                    loss = net.loss(b)["loss"]
+                optimizer_step(net, optimiser, loss, grad_clip=10.0)
 
             for _ in range(warmup):
-                step()
-            ts = []
-            for _ in range(runs):
-                sync(dev)
-                t0 = time.perf_counter()
-                step()
-                sync(dev)
-                ts.append((time.perf_counter() - t0) * 1e3)
+                for _, net, optimiser in variants:
+                    step(net, optimiser)
+            ts: dict[str, list[float]] = {tag: [] for tag, _, _ in variants}
+            for _ in range(runs):  # the variants alternate: both see the same state of the machine
+                for tag, net, optimiser in variants:
+                    sync(dev)
+                    t0 = time.perf_counter()
+                    step(net, optimiser)
+                    sync(dev)
+                    ts[tag].append((time.perf_counter() - t0) * 1e3)
             key = prec + ("_cache" if use_cache else "")
-            rec = {"median_ms": round(statistics.median(ts), 1), "min_ms": round(min(ts), 1),
-                   "max_ms": round(max(ts), 1)}
-            if machine is not None:
-                suffix = "" if prec == "fp32" else f"_{prec}"
-                conv, mm = step_flops(model, b, dtype)
-                floor = conv / (machine[f"conv_gflops{suffix}"] * 1e6) + mm / (machine[f"matmul_gflops{suffix}"] * 1e6)
-                rec.update({"gflop": round((conv + mm) / 1e9, 3), "floor_ms": round(floor, 2),
-                            "floor_ratio": round(statistics.median(ts) / floor, 2) if floor > 0 else None})
-            out[key] = rec
+            for tag, net, _ in variants:
+                times = ts[tag]
+                rec = {"median_ms": round(statistics.median(times), 1), "min_ms": round(min(times), 1),
+                       "max_ms": round(max(times), 1)}
+                if machine is not None:
+                    suffix = "" if prec == "fp32" else f"_{prec}"
+                    conv, mm = step_flops(net, b, dtype)
+                    floor = (conv / (machine[f"conv_gflops{suffix}"] * 1e6)
+                             + mm / (machine[f"matmul_gflops{suffix}"] * 1e6))
+                    rec.update({"gflop": round((conv + mm) / 1e9, 3), "floor_ms": round(floor, 2),
+                                "floor_ratio": round(statistics.median(times) / floor, 2) if floor > 0 else None})
+                if tag:
+                    rec["speedup"] = round(statistics.median(ts[""]) / statistics.median(times), 3)
+                out[key + tag] = rec
     return out
 

@@ -78,9 +78,15 @@ LATER_VIEW_TRANSFORM_OPTIONS = {
 }
 
 
+#: ``trainer.final_checkpoint``: what the final evaluation evaluates. ``best``: the checkpoint of the validation with
+#: the best primary score (mmdet3d's save_best); ``last``: the model at the last validation, the run's end (no choice
+#: among validations of the set that is reported: the per-epoch validations are then a learning curve only)
+FINAL_CHECKPOINTS = ("best", "last")
+
 #: options added after runs existed (dotted key -> the value that is the earlier behaviour): filled in on load
 #: (:func:`upgrade_stored_config`) and, at that value, left out of the config hash (:func:`config_hash`)
-LATER_OPTIONS = {"trainer.ema": None, "trainer.precise_bn": 0, "head.init": "mmdet3d", "trainer.deterministic": False}
+LATER_OPTIONS = {"trainer.ema": None, "trainer.precise_bn": 0, "head.init": "mmdet3d", "trainer.deterministic": False,
+                 "trainer.fast_step": False, "trainer.final_checkpoint": "best"}
 
 
 def _pop_later_options(c: dict) -> None:
@@ -268,6 +274,9 @@ def check_run_config(cfg: DictConfig) -> None:
         raise ConfigError("head.init", f"one of {', '.join(HEAD_INITS)}", cfg.head.get("init"))
     if tc.precision not in PRECISION_NAMES:
         raise ConfigError("trainer.precision", f"one of {', '.join(PRECISION_NAMES)}", tc.precision)
+    if tc.get("final_checkpoint", "best") not in FINAL_CHECKPOINTS:
+        raise ConfigError("trainer.final_checkpoint", f"one of {', '.join(FINAL_CHECKPOINTS)}",
+                          tc.get("final_checkpoint"))
     try:
         clip = float(tc.grad_clip)
     except (TypeError, ValueError):

@@ -214,6 +214,8 @@ class TrainerConfig:
     feature_cache: str | None = MISSING
     device: str = MISSING
     deterministic: bool = MISSING
+    fast_step: bool = MISSING
+    final_checkpoint: str = MISSING
     progress: bool = MISSING
     visualise_frames: int = MISSING
     distance_bins: list[Any] | None = MISSING  # metres

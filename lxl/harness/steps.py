@@ -9,12 +9,28 @@ precision check and the overfit test train with.
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections.abc import Callable, Iterable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import nn
+
+
+def build_optimizer(node: Any, params: list[nn.Parameter], fused: bool = False) -> torch.optim.Optimizer:
+    """The optimiser of a ``conf/optim`` ``optimizer`` node (a Hydra ``_target_`` with ``_partial_: true``) over
+    ``params``; with ``fused`` and an optimiser that has a fused implementation (``fused`` in its signature: AdamW,
+    Adam, SGD, ...), and a node that chooses neither ``fused`` nor ``foreach`` itself, the fused one (the same
+    update in one kernel per step: equal within fp32 rounding; ``trainer.fast_step``)."""
+    from hydra.utils import instantiate
+
+    factory = instantiate(node)
+    target = getattr(factory, "func", factory)
+    chosen = {"fused", "foreach"} & set(getattr(factory, "keywords", {}) or {})
+    if fused and not chosen and "fused" in inspect.signature(target).parameters:
+        return factory(params, fused=True)
+    return factory(params)
 
 
 def optimizer_step(model: nn.Module, optimizer: torch.optim.Optimizer, loss: torch.Tensor, grad_clip: float,

@@ -46,9 +46,10 @@ from lxl.harness.runtime import (
     use_determinism,
     visualise,
 )
-from lxl.harness.steps import optimizer_step
+from lxl.harness.steps import build_optimizer, optimizer_step
 from lxl.harness.sweep_file import ROW_GROUP
 from lxl.io import write_json_atomic
+from lxl.model import set_fast_kernels
 from lxl.track.ui import ROW_TAG
 
 log = logging.getLogger("lxl.harness.train")
@@ -173,6 +174,9 @@ class Trainer:
             self.val_set.reader = reader
         self.collate = Collate(tuple(cfg.dataset.classes), with_images=self.train_set.reader.images)
         self.model = build_model(self.model_cfg).to(self.device)
+        if self.tc.get("fast_step", False):  # docs/performance.md §7: equal within fp32 rounding, faster on the CPU
+            log.info("trainer.fast_step=true: %d modules on their fast kernels, the optimiser fused where torch has "
+                     "it", set_fast_kernels(self.model))
         if self.dist.main:  # where the image encoder comes from: the run's log and the MLflow tag image_encoder
             pretrain.report_encoder(self.model_cfg, self.model, self.tracker)
         # A preset's feature cache applies to the models that have image features: LXL-R trains without one.
@@ -195,7 +199,7 @@ class Trainer:
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.net = DistributedDataParallel(self.model, device_ids=ids)
         params = [p for p in self.model.parameters() if p.requires_grad]
-        self.opt = instantiate(cfg.optim.optimizer)(params)
+        self.opt = build_optimizer(cfg.optim.optimizer, params, fused=bool(self.tc.get("fast_step", False)))
         per_rank = math.ceil(len(self.train_set) / self.dist.world)
         self.steps_per_epoch = math.ceil(per_rank / int(self.tc.batch_size))
         total = self.steps_per_epoch * int(self.tc.epochs)
@@ -438,7 +442,7 @@ class Trainer:
                 summary.update({f"{r}/mAP_3d": round(float(metrics[r][mn.map_key(mn.METRIC_3D)]), 2)
                                 for r in mn.PROTOCOL_REGIONS[self.protocol]})
                 self.tracker.log_metrics({f"val/{k}": v for k, v in flatten_metrics(metrics).items()}, step=s.epoch)
-                if score > s.best_metric:
+                if keeps_checkpoint(score, s.best_metric, str(self.tc.get("final_checkpoint", "best"))):
                     s.best_metric, s.best_epoch = score, s.epoch
                     self.save(ckpt.BEST, self.evaluated_model())
                 self._evaluated = None  # the next validation makes its own (the EMA moves on)
@@ -516,6 +520,13 @@ class Trainer:
         log.info("final %s", " ".join(f"{r}/mAP_3d={metrics[r]['mAP_3d']:.2f}" for r in metrics if r != "meta"))
         print(closing_summary(metrics, s.best_epoch, self.run_dir, self.tracker), flush=True)
         return final
+
+def keeps_checkpoint(score: float, best: float, final_checkpoint: str) -> bool:
+    """Whether a validation's model becomes the kept (``best.pt``) one that the final evaluation evaluates:
+    ``final_checkpoint="best"`` when its score beats the best so far, ``"last"`` always (the end's model is
+    evaluated, chosen by no validation)."""
+    return final_checkpoint == "last" or score > best
+
 
 def closing_summary(metrics: dict, best_epoch: int, run_dir: Path, tracker) -> str:
     """What the user reads at the end of ``lxl-train``: the official table, the best epoch, where everything is."""

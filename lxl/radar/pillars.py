@@ -150,6 +150,11 @@ class PFNLayer(nn.Module):
         last_layer: whether this is the last layer (returns (M, C) instead of (M, T, C)).
     """
 
+    #: False: the batch norm runs on the (M, u, T) view, as mmdet3d's; True (:func:`lxl.model.set_fast_kernels`):
+    #: on the (M*T, u) rows, the same statistics over the same M*T values summed in another order (equal within
+    #: fp32 rounding, and faster on the CPU, where the strided (M, u, T) form takes a slow kernel)
+    fast_kernel = False
+
     def __init__(self, in_channels: int, out_channels: int, last_layer: bool = False) -> None:
         super().__init__()
         self.last_layer = last_layer
@@ -160,7 +165,9 @@ class PFNLayer(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         """(M, T, Cin) -> (M, C) for the last layer, else (M, T, C)."""
         y = self.linear(x)  # (M, T, u)
-        if y.shape[0]:  # no pillars at all: skip BN (it would count an empty batch)
+        if y.shape[0] and self.fast_kernel:  # (M, T, u) -> (M*T, u): BatchNorm1d normalises dim 1 of the rows
+            y = self.norm(y.reshape(-1, y.shape[2])).view(y.shape)
+        elif y.shape[0]:  # no pillars at all: skip BN (it would count an empty batch)
             y = einops.rearrange(y, "m t u -> m u t")  # (M, T, u) -> (M, u, T): BatchNorm1d normalises dim 1
             y = einops.rearrange(self.norm(y), "m u t -> m t u")  # (M, u, T) -> (M, T, u)
         y = torch.relu(y)

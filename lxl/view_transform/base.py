@@ -63,6 +63,7 @@ from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import torch
+import torch.nn.functional as F
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
@@ -535,7 +536,20 @@ class HeightCompression(nn.Module):
     #: (B, C', Z, Y, X) -> (B, Z*C', Y, X), channel index ``z * C' + c`` (z-major)
     fold = staticmethod(fold_height)
 
+    #: False: every conv is an ``nn.Conv2d`` call; True (:func:`lxl.model.set_fast_kernels`): a 1x1 first conv is
+    #: one matrix product on the (B*Y*X, Z*C') rows of the channels-last folded map (what the fast lifts write),
+    #: the same weights, its output channels-last; equal within fp32 rounding (the weight gradient is summed in
+    #: another order; on the CPU at one thread a 1x1 ``Conv2d`` takes PyTorch's slow reference kernel)
+    fast_kernel = False
+
     def forward(self, voxels_or_bev: torch.Tensor) -> torch.Tensor:
         """(B, C', Z, Y, X) voxels, or an already folded (B, Z*C', Y, X) map -> (B, out_channels, Y, X)."""
         x = self.fold(voxels_or_bev) if voxels_or_bev.dim() == 5 else voxels_or_bev
-        return self.convs(x)
+        first = self.convs[0] if self.fast_kernel and isinstance(self.convs, nn.Sequential) else None
+        if not (isinstance(first, nn.Conv2d) and first.kernel_size == (1, 1)):  # lxl-bench may swap in an identity
+            return self.convs(x)
+        b, c, h, w = x.shape
+        rows = x.permute(0, 2, 3, 1).reshape(b * h * w, c)  # (B, C, Y, X) -> (B*Y*X, C): a view if channels-last
+        y = F.linear(rows, first.weight.view(first.out_channels, c), first.bias)  # (B*Y*X, out)
+        y = y.view(b, h, w, -1).permute(0, 3, 1, 2)  # -> (B, out, Y, X), channels-last strides
+        return self.convs[1:](y)

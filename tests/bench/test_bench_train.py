@@ -50,3 +50,25 @@ def test_train_step_flops_and_floor():
                                                 "runs": 2}, "models": {"sampling": r}}))
     row = [line for line in md.splitlines() if line.startswith("| sampling | ")][-1]  # the floor table's row
     assert f"| {c['gflop']:.3f} | {c['floor_ms']:.1f} |" in row
+
+
+def test_the_fast_step_is_timed_beside_the_plain_one():
+    """``fast=True``: every mode also as trainer.fast_step takes it, with its speed-up over the plain step (the two
+    medians' ratio) and its floor; the markdown's fast-step table has a row per model and mode."""
+    machine = {"conv_gflops": 50.0, "matmul_gflops": 100.0}
+    r = bench_train_step("sampling", SMOKE + ["model.compress_kernel=1"], "cpu", ["fp32"], warmup=1, runs=3,
+                         machine=machine, fast=True)
+    for k in ("fp32", "fp32_cache"):
+        plain, fast = r[k], r[k + "_fast"]
+        assert 0 < fast["min_ms"] <= fast["median_ms"] <= fast["max_ms"]
+        ratio = plain["median_ms"] / fast["median_ms"]  # both rounded to 0.1 ms; the speed-up is taken before
+        assert abs(fast["speedup"] - ratio) <= 0.0005 + ratio * (0.05 / plain["median_ms"] + 0.05 / fast["median_ms"])
+        assert fast["gflop"] > 0 and fast["floor_ms"] > 0  # the 1x1 matmul counts as a matmul, the conv as a conv
+        assert abs(fast["gflop"] - plain["gflop"]) <= 0.002 * plain["gflop"] + 0.001
+    assert "fp32_fast" not in bench_train_step(None, SMOKE, "cpu", ["fp32"], warmup=1, runs=1)
+    md = "\n".join(train_markdown({"protocol": {"preset": "smoke", "batch_size": 2, "threads": 1, "warmup": 1,
+                                                "runs": 3}, "models": {"sampling": r}}))
+    assert "`trainer.fast_step=true`" in md
+    row = next(line for line in md.splitlines() if line.startswith("| sampling | fp32_cache |"))
+    assert f"| {r['fp32_cache']['median_ms']:.0f} | {r['fp32_cache_fast']['median_ms']:.0f} | " \
+           f"{r['fp32_cache_fast']['speedup']:.2f}x |" in row

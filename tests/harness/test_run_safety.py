@@ -140,6 +140,7 @@ def test_a_folder_in_use_is_refused_with_the_pid(tmp_path, smoke_data, lxl_env):
 
 @pytest.mark.parametrize("override,needle", [
     ("trainer.precision=fp8", "trainer.precision"),
+    ("trainer.final_checkpoint=worst", "trainer.final_checkpoint"),
     ("trainer.batch_size=0", "trainer.batch_size"),
     ("trainer.eval_batch_size=0", "trainer.eval_batch_size"),
     ("trainer.epochs=0", "trainer.epochs"),

@@ -200,6 +200,32 @@ def test_the_final_evaluation_reuses_the_best_epochs_predictions_and_equals_lxl_
         assert (ev / "predictions" / f).read_text() == (out / "predictions" / f).read_text()
 
 
+def test_final_checkpoint_last_evaluates_the_end_not_the_best_validation(tmp_path, smoke_data, lxl_env):
+    """Validated after every epoch with trainer.final_checkpoint=last: the kept checkpoint is the last epoch's and
+    the final evaluation reuses that epoch's predictions, whatever the epochs' scores."""
+    out = tmp_path / "r"
+    p = train(smoke_args(out, smoke_data, "trainer.val_every=1", "trainer.final_checkpoint=last"), lxl_env)
+    assert p.returncode == 0, p.stderr[-3000:]
+    log = p.stdout + p.stderr + (out / "train.log").read_text()
+    assert "final evaluation: the predictions of epoch 2, the best checkpoint's" in log
+    final = json.loads((out / "final_metrics.json").read_text())
+    assert final["best_epoch"] == final["epochs"] == 2
+    assert ckpt.load(out / "checkpoints" / "best.pt")["best_epoch"] == 2
+
+
+def test_keeps_checkpoint_best_and_last():
+    from lxl.harness.trainer import keeps_checkpoint
+
+    scores = [4.0, 7.0, 5.0, 6.0]  # validations in order
+    for mode, want in (("best", [0, 1]), ("last", [0, 1, 2, 3])):
+        best, kept = -1.0, []
+        for i, x in enumerate(scores):
+            if keeps_checkpoint(x, best, mode):
+                best = x
+                kept.append(i)
+        assert kept == want, mode
+
+
 def test_lxl_eval_refuses_an_override_that_conflicts_with_the_checkpoint(smoke_run, tmp_path, lxl_env):
     from omegaconf import OmegaConf
 
