@@ -220,9 +220,6 @@ def bootstrap_markdown(b: dict) -> list[str]:
     return lines + [""]
 
 
-MODE_ORDER = ("fp32", "fp32_cache", "bf16", "bf16_cache")  # lxl.bench.train's modes, as the tables list them
-
-
 def train_markdown(res: dict) -> list[str]:
     """The ``--train`` section of ``reports/bench.md``."""
     p = res["protocol"]
@@ -261,7 +258,8 @@ def train_markdown(res: dict) -> list[str]:
         for n, rec in rows:
             lines.append(f"| {n} | {rec['gflop']:.3f} | {rec['floor_ms']:.1f} | {rec['median_ms']:.0f} | "
                          f"{rec['floor_ratio']:.1f} |")
-    fast = [(n, k, r[k], r[k + "_fast"]) for n, r in res["models"].items() for k in MODE_ORDER if k + "_fast" in r]
+    fast = [(n, k.removesuffix("_fast"), r[k.removesuffix("_fast")], r[k]) for n, r in res["models"].items()
+            for k in r if k.endswith("_fast")]  # in the order lxl.bench.train measured the modes
     if fast:
         lines += ["", "`trainer.fast_step=true` (fused AdamW, the PFN's batch norm on rows, a 1x1 height compression "
                   "as one matmul: the same step within fp32 rounding), timed alternating with the plain step in one "

@@ -174,7 +174,8 @@ class Trainer:
             self.val_set.reader = reader
         self.collate = Collate(tuple(cfg.dataset.classes), with_images=self.train_set.reader.images)
         self.model = build_model(self.model_cfg).to(self.device)
-        if self.tc.get("fast_step", False):  # docs/performance.md §7: equal within fp32 rounding, faster on the CPU
+        fast_step = bool(self.tc.get("fast_step", False))
+        if fast_step:  # docs/performance.md §7: equal within fp32 rounding, faster on the CPU
             log.info("trainer.fast_step=true: %d modules on their fast kernels, the optimiser fused where torch has "
                      "it", set_fast_kernels(self.model))
         if self.dist.main:  # where the image encoder comes from: the run's log and the MLflow tag image_encoder
@@ -199,7 +200,7 @@ class Trainer:
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.net = DistributedDataParallel(self.model, device_ids=ids)
         params = [p for p in self.model.parameters() if p.requires_grad]
-        self.opt = build_optimizer(cfg.optim.optimizer, params, fused=bool(self.tc.get("fast_step", False)))
+        self.opt = build_optimizer(cfg.optim.optimizer, params, fused=fast_step)
         per_rank = math.ceil(len(self.train_set) / self.dist.world)
         self.steps_per_epoch = math.ceil(per_rank / int(self.tc.batch_size))
         total = self.steps_per_epoch * int(self.tc.epochs)

@@ -165,9 +165,11 @@ class PFNLayer(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         """(M, T, Cin) -> (M, C) for the last layer, else (M, T, C)."""
         y = self.linear(x)  # (M, T, u)
-        if y.shape[0] and self.fast_kernel:  # (M, T, u) -> (M*T, u): BatchNorm1d normalises dim 1 of the rows
+        if y.shape[0] == 0:
+            pass  # no pillars at all: skip BN (it would count an empty batch)
+        elif self.fast_kernel:  # (M, T, u) -> (M*T, u): BatchNorm1d normalises dim 1 of the rows
             y = self.norm(y.reshape(-1, y.shape[2])).view(y.shape)
-        elif y.shape[0]:  # no pillars at all: skip BN (it would count an empty batch)
+        else:
             y = einops.rearrange(y, "m t u -> m u t")  # (M, T, u) -> (M, u, T): BatchNorm1d normalises dim 1
             y = einops.rearrange(self.norm(y), "m u t -> m t u")  # (M, u, T) -> (M, T, u)
         y = torch.relu(y)
